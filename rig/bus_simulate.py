@@ -261,7 +261,8 @@ def _progress_bar(sc: BusScenario, enabled: bool):
 
 
 def simulate_bus(path: str | Path, out_mcap: str | Path, *,
-                 progress: bool | Callable[[float, str], None] = True) -> BusSimResult:
+                 progress: bool | Callable[[float, str], None] = True,
+                 log_precision: str | None = None) -> BusSimResult:
     """Run a bus scenario on the stepped clock and write an MCAP log.
 
     Args:
@@ -297,9 +298,10 @@ def simulate_bus(path: str | Path, out_mcap: str | Path, *,
                 "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                 "command": " ".join(sys.argv),
                 "initial": (f"v={sc.initial.v_mps:g} m/s, w_KES={sc.initial.w_kes:g} rad/s, "
-                            f"ice={'on' if sc.initial.ice_on else 'off'}")},
+                            f"ice={'on' if sc.initial.ice_on else 'off'}"),
+                "log_precision": log_precision or "default"},
     }
-    log = LogProcess(out, channel_specs(), ROW_WIDTH, metadata).start()
+    log = LogProcess(out, channel_specs(), ROW_WIDTH, metadata, precision=log_precision).start()
     ok, reason = True, "completed"
     steps_done: list[dict] = []
     s0 = model.state.copy()
@@ -348,7 +350,7 @@ def main_simulate_bus(args) -> int:
     """
     path = getattr(args, "scenario", None) or getattr(args, "cyclogram")
     quiet = bool(getattr(args, "quiet", False))
-    res = simulate_bus(path, args.out, progress=not quiet)
+    res = simulate_bus(path, args.out, progress=not quiet, log_precision=getattr(args, "log_precision", None))
     print(f"wrote {res.log_path} ({res.log_path.stat().st_size / 1e6:.2f} MB): "
           f"{res.sim_time_s:.1f} s simulated in {res.wall_time_s:.2f} s "
           f"({res.realtime_factor:.0f}x real time), {res.reason}")

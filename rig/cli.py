@@ -31,7 +31,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     horizon = cyclogram_horizon_s(args.cyclogram)
     if args.quiet or not sys.stderr.isatty() and not args.progress:
-        res = simulate(args.cyclogram, args.out, stand_config=args.stand_config, dt=args.dt)
+        res = simulate(args.cyclogram, args.out, stand_config=args.stand_config, dt=args.dt,
+                       log_precision=args.log_precision)
     else:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -44,7 +45,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                 bar.update(task, completed=t, step=step)
 
             res = simulate(args.cyclogram, args.out, stand_config=args.stand_config, dt=args.dt,
-                           progress=progress)
+                           progress=progress, log_precision=args.log_precision)
             bar.update(task, total=res.sim_time_s, completed=res.sim_time_s)
     print(f"wrote {res.log_path} ({res.log_path.stat().st_size / 1e6:.2f} MB): "
           f"{res.sim_time_s:.1f} s simulated in {res.wall_time_s:.2f} s "
@@ -123,32 +124,55 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_emulate(args: argparse.Namespace) -> int:
-    """Run the stand emulator in this process until SIGINT/SIGTERM or --duration."""
+    """Run the stand emulator in this process until SIGINT/SIGTERM or --duration.
+
+    The stand file's ``stand:`` key picks the emulator: ``kes`` the KES flywheel stand
+    (sim_hw/kes_emulator.py, default files config/can/kes.dbc and config/modbus/kes.yaml),
+    anything else the A7V/ZM44 + KES stand (sim_hw/emulator.py, config/can/a7v_zm44_kes.dbc and
+    config/modbus/a7v_zm44_kes.yaml).
+    """
     import logging
     import signal
 
-    from sim_hw.faults import FaultSwitches
+    from rig.config_loader import load_yaml
+    from sim_hw.faults import FaultSwitches, load_fault_file
 
-    from sim_hw.faults import load_fault_file
-
-    specs = (load_fault_file(args.faults) if args.faults else []) + list(args.fault or ())
-    faults = FaultSwitches(specs)          # bad specs: ConfigError before anything starts
+    try:
+        kes = load_yaml(args.stand_config)[0].get("stand") == "kes"
+    except ConfigError:
+        kes = False                        # the A7V path below reports the bad file, as it always did
+    if kes:
+        from sim_hw.kes_faults import KesFaultSwitches as switches
+    else:
+        switches = FaultSwitches
+    specs = (load_fault_file(args.faults, switches.parse) if args.faults else []) + list(args.fault or ())
+    faults = switches(specs)               # bad specs: ConfigError before anything starts
     from drivers.can_codec import CanCodec
     from drivers.modbus_map import load_register_map
-    from rig.simulate import load_stand
-    from sim_hw.emulator import Emulator
 
     if not logging.getLogger().handlers:
         logging.basicConfig(level=logging.INFO, format="rig emulate: %(levelname)s %(message)s")
     root = Path(__file__).resolve().parents[1] / "config"
-    cfg = load_stand(args.stand_config)
-    codec = CanCodec(args.dbc or root / "can" / "a7v_zm44_kes.dbc")
-    rmap = load_register_map(args.register_map or root / "modbus" / "a7v_zm44_kes.yaml")
+    if kes:
+        from drivers.kes_stand_profile import kes_codec, load_kes_register_map
+        from models.kes_stand_params import load_kes_stand_config
+        from sim_hw.kes_emulator import KesEmulator as emulator
+
+        cfg = load_kes_stand_config(args.stand_config)
+        codec = kes_codec(args.dbc)
+        rmap = load_kes_register_map(args.register_map)
+    else:
+        from rig.simulate import load_stand
+        from sim_hw.emulator import Emulator as emulator
+
+        cfg = load_stand(args.stand_config)
+        codec = CanCodec(args.dbc or root / "can" / "a7v_zm44_kes.dbc")
+        rmap = load_register_map(args.register_map or root / "modbus" / "a7v_zm44_kes.yaml")
     if args.duration is not None and not args.duration > 0:    # after the files: all checked with --duration 0
         raise ConfigError("<args>", None, "--duration", f"must be > 0 s, got {args.duration:g}")
     if args.modbus_port is not None and not 0 <= args.modbus_port <= 65535:
         raise ConfigError("<args>", None, "--modbus-port", f"must be 0..65535, got {args.modbus_port}")
-    emu = Emulator(cfg, codec, rmap, args.can_channel, args.modbus_port, faults,
+    emu = emulator(cfg, codec, rmap, args.can_channel, args.modbus_port, faults,
                    can_interface=args.can_interface)
 
     def stop(signum, _frame):
@@ -174,6 +198,11 @@ def _read(path: str, read_log):
         raise ConfigError(path, None, "LOG", str(exc)) from None
 
 
+LOG_PRECISIONS = ("float32", "float64")
+LOG_PRECISION_HELP = ("float64: store every signal exactly; default: commands exactly, everything else as "
+                      "float32 (relative rounding <= 6e-8, half the size)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rig", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -183,6 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="MCAP log to write")
     s.add_argument("--stand-config", help="stand YAML (default: config/stands/<stand>.yaml)")
     s.add_argument("--dt", type=float, default=1e-3, help="control tick [s] (default 0.001)")
+    s.add_argument("--log-precision", choices=LOG_PRECISIONS, help=LOG_PRECISION_HELP)
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("--progress", action="store_true", help="progress bar even when not on a terminal")
     s.set_defaults(func=_cmd_simulate)
@@ -193,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     ru.add_argument("--stand", choices=("emulated", "lab"), default="emulated")
     ru.add_argument("--stand-config", help="stand YAML (default: config/stands/<stand>.yaml)")
     ru.add_argument("--fast", action="store_true", help="the in-process model on the stepped clock")
+    ru.add_argument("--log-precision", choices=LOG_PRECISIONS, help=LOG_PRECISION_HELP)
     ru.add_argument("--fault", action="append", metavar="SPEC", help="emulator fault switch (see rig emulate)")
     ru.add_argument("--faults", metavar="FILE", help="emulator fault switches from a YAML file (see rig emulate)")
     ru.add_argument("--can-interface", default="socketcan", help="lab: python-can interface")

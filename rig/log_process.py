@@ -46,14 +46,33 @@ POLL_S = 0.01
 CHUNK_S = 0.1
 
 
+#: storage precisions a log may be written with (see :meth:`rig.mcap_log.LogWriter.add_channel`)
+LOG_PRECISIONS = ("float32", "float64")
+
+
+def default_precision(topic: str) -> str:
+    """How a channel is stored unless the run asks for ``float64`` everywhere.
+
+    Commands are stored exactly (``float64``): they are the inputs that replay and the report's model
+    re-run drive the models with. Everything else -- measurements, model state, energies, timing -- as
+    ``float32``: its relative rounding (<= 6e-8) is far below any transducer on a stand and below the
+    resolution of every DBC signal, and it halves what a 1 kHz log costs (``t`` is always ``float64``).
+    """
+    return "float64" if topic == "/commands" or topic.endswith("/commands") else "float32"
+
+
 @dataclass(frozen=True)
 class ChannelSpec:
-    """A log channel fed from columns ``start:stop`` of the row (column 0 is always t)."""
+    """A log channel fed from columns ``start:stop`` of the row (column 0 is always t).
+
+    ``precision`` (``"float32"``/``"float64"``) overrides :func:`default_precision`.
+    """
 
     topic: str
     signals: tuple[tuple[str, str], ...]
     start: int
     stop: int
+    precision: str | None = None
 
 
 class _LiveTraces:
@@ -92,7 +111,7 @@ class _LiveTraces:
 
 
 def _child(ring_name: str, path: str, channels: Sequence[ChannelSpec], metadata: dict, events,
-           parent_pid: int, chunk_block: int, live: dict | None = None) -> None:
+           parent_pid: int, chunk_block: int, live: dict | None = None, precision: str | None = None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from rig.mcap_log import LogWriter
 
@@ -105,7 +124,8 @@ def _child(ring_name: str, path: str, channels: Sequence[ChannelSpec], metadata:
         for name, data in metadata.items():
             w.add_metadata(name, data)
         for ch in channels:
-            w.add_channel(ch.topic, list(ch.signals))
+            w.add_channel(ch.topic, list(ch.signals),
+                          precision=precision or ch.precision or default_precision(ch.topic))
 
         done = False
 
@@ -160,6 +180,7 @@ class LogProcess:
         width: floats per row.
         metadata: MCAP metadata records written first (name -> {str: str}).
         capacity: rows the ring holds (default 20 s at 1 kHz).
+        precision: ``"float64"`` stores every channel exactly (default: :func:`default_precision`).
         live: decimated live traces to rerun from the logger process:
             ``{"rrd": path}`` (headless file) or ``{"grpc": url}`` (a viewer,
             e.g. ``rerun --serve-grpc --bind 127.0.0.1``), ``"decimate"``
@@ -168,7 +189,9 @@ class LogProcess:
 
     def __init__(self, path: str | Path, channels: Sequence[ChannelSpec], width: int,
                  metadata: dict[str, dict[str, str]] | None = None, capacity: int = 20000,
-                 live: dict | None = None):
+                 live: dict | None = None, precision: str | None = None):
+        if precision not in (None, *LOG_PRECISIONS):
+            raise ValueError(f"log precision must be one of {LOG_PRECISIONS}, got {precision!r}")
         self.path = Path(path)
         self.ring = RowRing(width, capacity)
         ctx = mp.get_context("spawn")
@@ -176,7 +199,7 @@ class LogProcess:
         self._proc = ctx.Process(
             target=_child, name="rig-logger", daemon=False,
             args=(self.ring.name, str(self.path), tuple(channels), dict(metadata or {}), self._events,
-                  os.getpid(), 2000, live))
+                  os.getpid(), 2000, live, precision))
         self._closed = False
 
     def start(self, wait_s: float = 30.0) -> "LogProcess":

@@ -6,15 +6,17 @@ complete chunk; such a log is flagged ``truncated``. A chunk whose data is cut
 short, fails to decompress or fails its CRC is skipped (and the log flagged).
 
 Fast path, for logs of any length: the output arrays of every signal channel
-are allocated once (row counts from the summary's statistics, or from the
-message indexes of a truncated file; grown if those fall short), chunks are
+are allocated once (exact row counts from the writer's metadata record in the
+summary; else the message counts of the summary's statistics or, in a
+truncated file, of the message indexes; grown if those fall short), chunks are
 decompressed into one buffer per batch of ~16 MB, and a compiled kernel
-(:func:`_decode_batch`, numba) walks the batch's records and copies each
-fixed-layout message's doubles (:class:`rig.mcap_schema.RecordLayout`) straight
-into its channel's arrays. Whatever the kernel does not handle comes back to
-Python: schema and channel records inside chunks, events (JSON), and rows
-that do not fit the fixed layout (another writer, other field order), which
-fall back to a generic protobuf decode.
+(:func:`_decode_batch`, numba) walks the batch's records and parses each
+message's protobuf fields (``double`` or ``float``, packed batches of rows as
+:mod:`rig.mcap_writer` writes them, or one row of singular fields as older
+logs and other writers have them) straight into its channel's float64 arrays.
+Whatever the kernel does not handle comes back to Python: schema and channel
+records inside chunks, events (JSON), and messages that do not fit (fields
+missing, other wire types), which fall back to a generic protobuf decode.
 """
 
 from __future__ import annotations
@@ -38,13 +40,13 @@ from numba import njit, types
 from numba.extending import intrinsic
 
 from rig.mcap_schema import (EVENT_SCHEMA_NAME, EVENTS_TOPIC, MAGIC, MSG_HEADER, REC_HDR, REC_HEADER,
-                             RecordLayout, decode_doubles, double_fields)
+                             ROWS_METADATA, decode_rows, numeric_fields)
 
 __all__ = ["ChannelData", "LogData", "read_log"]
 
 # record opcodes (MCAP spec)
 _HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE, _CHUNK, _MESSAGE_INDEX = 1, 2, 3, 4, 5, 6, 7
-_STATISTICS, _METADATA, _SUMMARY_OFFSET = 11, 12, 14
+_STATISTICS, _METADATA, _METADATA_INDEX = 11, 12, 13
 _FOOTER_LEN = 20  # summary_start u64, summary_offset_start u64, summary_crc u32
 _LOG_TIME = REC_HEADER + 6  # offset of log_time in a message record
 #: decompressed bytes decoded per kernel call
@@ -53,6 +55,8 @@ _BATCH_BYTES = 16 << 20
 _WORKERS = max(1, min(2, (os.cpu_count() or 1) - 1))
 #: a chunk claiming more than this many bytes uncompressed is treated as damaged
 _MAX_CHUNK = 1 << 31
+#: rows per message assumed when allocating without exact row counts (a real-time logger's blocks at 1 kHz)
+_HINT_ROWS = 10
 #: slot codes of channels in the kernel's table
 _UNKNOWN, _SKIP, _OTHER = -1, -2, -3
 #: kernel results
@@ -68,7 +72,8 @@ class ChannelData:
         signals: Signal names, without ``t``.
         units: Unit per signal name (and ``"t": "s"``).
         t: Row times [s], shape ``(n,)``.
-        values: Shape ``(n, m)``, columns in ``signals`` order.
+        values: Shape ``(n, m)``, columns in ``signals`` order (float64, whatever the storage).
+        precision: How the values were stored: ``"float64"`` or ``"float32"`` (``t`` is always float64).
     """
 
     topic: str
@@ -76,6 +81,13 @@ class ChannelData:
     units: dict[str, str]
     t: np.ndarray
     values: np.ndarray
+    precision: str = "float64"
+
+    def as_stored(self, values: np.ndarray) -> np.ndarray:
+        """``values`` rounded the way this channel stores them (float64 out): a float64 computation of
+        the same signals compares bit for bit with the log only after this."""
+        values = np.asarray(values, dtype=np.float64)
+        return values.astype(np.float32).astype(np.float64) if self.precision == "float32" else values
 
     def __getitem__(self, name: str) -> np.ndarray:
         if name == "t":
@@ -160,25 +172,70 @@ def _store(typingctx, addr, value):  # pragma: no cover - compiled
     return sig, codegen
 
 
+@intrinsic
+def _f32(typingctx, buf, pos):  # pragma: no cover - compiled
+    """The little-endian float32 at ``buf[pos:]`` (a uint8 array), widened to float64: one unaligned load."""
+    sig = types.float64(buf, types.intp)
+
+    def codegen(context, builder, signature, args):
+        array = context.make_array(signature.args[0])(context, builder, args[0])
+        ptr = builder.bitcast(builder.gep(array.data, [args[1]]), ir.FloatType().as_pointer())
+        return builder.fpext(builder.load(ptr, align=1), ir.DoubleType())
+
+    return sig, codegen
+
+
+@intrinsic
+def _store_f64(typingctx, addr, value):  # pragma: no cover - compiled
+    """Store the float64 ``value`` at the (8-aligned) address ``addr``."""
+    sig = types.void(types.int64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        ptr = builder.inttoptr(args[0], ir.DoubleType().as_pointer())
+        builder.store(args[1], ptr, align=8)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _varint(buf, p, end):  # pragma: no cover - compiled
+    """A protobuf varint at ``buf[p:end]``: ``(value, position after it)``; position -1 if malformed."""
+    value = np.int64(0)
+    shift = 0
+    while p < end and shift < 63:
+        b = np.int64(buf[p])
+        p += 1
+        value |= (b & 0x7F) << shift
+        if b < 0x80:
+            return value, p
+        shift += 7
+    return value, -1
+
+
 @njit(cache=True, nogil=True)
-def _decode_batch(buf, starts, ends, ci, pos, slot_of_cid, rec_len, tag_lo, tag_pos, tag_want, fld_lo, fld_src,
-                  fld_dst, n_vals, t_addr, v_addr, rows, caps, other, state):  # pragma: no cover - compiled
-    """Walk the records of chunks ``ci..`` of ``buf`` from ``pos``; copy fixed-layout rows into their arrays.
+def _decode_batch(buf, starts, ends, ci, pos, slot_of_cid, f_base, f_max, f_dst, f_width, f_mark, n_fields,
+                  has_t, n_vals, t_addr, v_addr, rows, caps, other, state):  # pragma: no cover - compiled
+    """Walk the records of chunks ``ci..`` of ``buf`` from ``pos``; copy each message's rows into its arrays.
 
     ``starts``/``ends``: each chunk's records in ``buf``. Per channel id, ``slot_of_cid`` is a slot (>= 0: a
-    channel of doubles), or _UNKNOWN / _SKIP / _OTHER (its messages go to ``other`` for Python). Slot ``s``
-    expects records of length ``rec_len[s]`` with bytes ``tag_want[tag_lo[s]:tag_lo[s+1]]`` at
-    ``tag_pos[...]``; field ``k`` of ``fld_lo[s]..fld_lo[s+1]`` is copied from record offset ``fld_src[k]`` to
-    ``t`` (``fld_dst[k] == -1``) or value column ``fld_dst[k]`` of row ``rows[s]``: ``t_addr[s]`` and
-    ``v_addr[s]`` are the addresses of the slot's ``t`` and (row-major) ``values`` arrays, which have room
-    for ``caps[s]`` rows (checked before every row: the kernel writes nowhere else). Messages that do not
-    fit are listed in ``other`` as (channel id, position, length); ``state[0]`` counts them, ``state[1]``
-    counts damaged chunks (a record running past the chunk's end: the rest of that chunk is dropped).
+    channel of doubles/floats), or _UNKNOWN / _SKIP / _OTHER (its messages go to ``other`` for Python). For
+    slot ``s`` and field number ``k <= f_max[s]``, ``f_dst[f_base[s] + k]`` is where the field goes (-1:
+    ``t``; >= 0: that value column; -3: not a field of the schema) and ``f_width[...]`` its width (8 double,
+    4 float). A message fits if it holds each of the ``n_fields[s]`` fields exactly once, packed (wire type
+    2, all with the same number of values) or singular (wire type 1/5: one row), and nothing else; its
+    rows go to rows ``rows[s]..`` of the slot's ``t`` and (row-major) ``values`` arrays at ``t_addr[s]`` and
+    ``v_addr[s]``, which have room for ``caps[s]`` rows (checked before every message: the kernel writes
+    nowhere else). A slot without a ``t`` field (``has_t[s] == 0``) takes the log time of one-row
+    messages as ``t``. Messages that do not fit are listed in ``other`` as (channel id,
+    position, length); ``state[0]`` counts them, ``state[1]`` counts damaged chunks (a record running
+    past the chunk's end: the rest of that chunk is dropped), ``state[2]`` numbers messages (for
+    ``f_mark``, which catches a field given twice).
 
     Returns:
         ``(status, ci, pos, arg)``: _DONE; _NEED_PY (the record at ``pos`` is for Python: a schema, a
-        channel, a message of an unknown channel); _FULL (slot ``arg`` has no room for the row at ``pos``);
-        _OTHER_FULL (``other`` is full).
+        channel, a message of an unknown channel); _FULL (slot ``arg`` has no room for the message at
+        ``pos``); _OTHER_FULL (``other`` is full).
     """
     n_chunks = starts.shape[0]
     while ci < n_chunks:
@@ -203,12 +260,71 @@ def _decode_batch(buf, starts, ends, ci, pos, slot_of_cid, rec_len, tag_lo, tag_
                     continue
                 if s == -1:
                     return 1, ci, pos, 0
-                fits = s >= 0 and length == rec_len[s]
+                fits = s >= 0
+                count = 0
+                row = 0
+                p = pos + 31
+                if fits:  # the number of rows, from the first field
+                    key, q = _varint(buf, p, nxt)
+                    k = key >> 3
+                    if q < 0 or k > f_max[s] or f_dst[f_base[s] + k] == -3:
+                        fits = False
+                    elif key & 7 == 2:
+                        nbytes, q = _varint(buf, q, nxt)
+                        w = f_width[f_base[s] + k]
+                        count = nbytes // w
+                        fits = q >= 0 and count > 0 and count * w == nbytes
+                    else:
+                        count = 1
+                    if has_t[s] == 0 and count != 1:
+                        fits = False  # no t field: one row per message (its log time)
                 if fits:
-                    for j in range(tag_lo[s], tag_lo[s + 1]):
-                        if buf[pos + tag_pos[j]] != tag_want[j]:
+                    row = rows[s]
+                    if row + count > caps[s]:
+                        return 2, ci, pos, s
+                    serial = state[2] + 1
+                    state[2] = serial
+                    seen = 0
+                    base = f_base[s]
+                    nv = n_vals[s]
+                    while p < nxt:
+                        key, p = _varint(buf, p, nxt)
+                        k = key >> 3
+                        if p < 0 or k > f_max[s] or f_dst[base + k] == -3 or f_mark[base + k] == serial:
                             fits = False
                             break
+                        f_mark[base + k] = serial
+                        w = f_width[base + k]
+                        wire = key & 7
+                        if wire == 2:
+                            nbytes, p = _varint(buf, p, nxt)
+                            if p < 0 or nbytes != count * w:
+                                fits = False
+                                break
+                        elif (wire == 1 and w == 8) or (wire == 5 and w == 4):
+                            if count != 1:
+                                fits = False
+                                break
+                        else:
+                            fits = False
+                            break
+                        if p + count * w > nxt:
+                            fits = False
+                            break
+                        d = f_dst[base + k]
+                        for j in range(count):
+                            at = t_addr[s] + 8 * (row + j) if d < 0 else v_addr[s] + 8 * (nv * (row + j) + d)
+                            if w == 8:
+                                _store(at, _u64(buf, p))
+                            else:
+                                _store_f64(at, _f32(buf, p))
+                            p += w
+                        seen += 1
+                    if fits and seen == n_fields[s] and p == nxt:
+                        if has_t[s] == 0:  # no t field: the log time [ns] (converted later)
+                            _store(t_addr[s] + 8 * row, _u64(buf, pos + 9 + 14))
+                    else:
+                        fits = False
                 if not fits:
                     k = state[0]
                     if k >= other.shape[0]:
@@ -219,19 +335,7 @@ def _decode_batch(buf, starts, ends, ci, pos, slot_of_cid, rec_len, tag_lo, tag_
                     state[0] = k + 1
                     pos = nxt
                     continue
-                row = rows[s]
-                if row >= caps[s]:
-                    return 2, ci, pos, s
-                t_at = t_addr[s] + 8 * row
-                v_at = v_addr[s] + 8 * n_vals[s] * row
-                for f in range(fld_lo[s], fld_lo[s + 1]):
-                    d = fld_dst[f]
-                    word = _u64(buf, pos + fld_src[f])
-                    if d < 0:
-                        _store(t_at, word)
-                    else:
-                        _store(v_at + 8 * d, word)
-                rows[s] = row + 1
+                rows[s] = row + count
             elif op == 3 or op == 4:
                 return 1, ci, pos, 0
             pos = nxt
@@ -257,14 +361,15 @@ class _Acc:
         if channel.message_encoding != "protobuf" or schema is None or schema.encoding != "protobuf":
             return
         try:
-            fields = double_fields(schema)
+            fields = numeric_fields(schema)
         except Exception:  # noqa: BLE001 - a schema we cannot use: skip the channel
             return
         if not fields:
             return
         self.kind = "doubles"
-        self.numbers = [num for num, _ in fields]
-        names = [name for _, name in fields]
+        self.numbers = [num for num, _, _ in fields]
+        self.widths = [w for _, _, w in fields]
+        names = [name for _, name, _ in fields]
         units = [""] * len(names)
         try:
             meta_names = json.loads(channel.metadata.get("signals", "null"))
@@ -279,16 +384,13 @@ class _Acc:
         m = len(names)
         self.ti = names.index("t") if "t" in names else None
         self.keep = [k for k in range(m) if k != self.ti]
-        self.layout = lay = RecordLayout(self.numbers)
-        off = {name: lay.dtype.fields[name][1] for name in lay.dtype.names}
-        # where each field's 8 bytes go: -1 is t (the log time if the message has no field "t")
-        self.src = [off[f"v{k}"] for k in range(m)]
-        self.dst = [-1 if k == self.ti else self.keep.index(k) for k in range(m)]
-        if self.ti is None:
-            self.src.append(_LOG_TIME)
-            self.dst.append(-1)
-        self.tag_pos = [int(p) for p in lay.tag_pos]
-        self.tag_want = [int(b) for b in lay.tag_want]
+        # per field number: where it goes (-1: t; column; -3: not a field) and its width
+        self.f_max = max(self.numbers)
+        self.f_dst = [-3] * (self.f_max + 1)
+        self.f_width = [8] * (self.f_max + 1)
+        for k, (num, width) in enumerate(zip(self.numbers, self.widths)):
+            self.f_dst[num] = -1 if k == self.ti else self.keep.index(k)
+            self.f_width[num] = width
         self.rows = 0
         try:
             self.alloc(max(int(hint), 0))
@@ -318,12 +420,16 @@ class _Acc:
         if self.ti is None:
             t = t.view(np.int64) / 1e9  # the kernel stored log times [ns]
         if self.odd:
-            extra = np.array([decode_doubles(p, self.numbers) for _, p in self.odd], dtype=np.float64)
-            extra = extra.reshape(-1, len(self.names))
-            if self.ti is None:
-                t_extra = np.array([lt for lt, _ in self.odd], dtype=np.int64) / 1e9
-            else:
-                t_extra = extra[:, self.ti]
+            decoded, t_extra = [], []
+            for lt, payload in self.odd:
+                try:
+                    got = decode_rows(payload, self.numbers, self.widths)
+                except (ValueError, IndexError, struct.error):
+                    continue  # a message we cannot parse: dropped (the kernel flags damage elsewhere)
+                decoded.append(got)
+                t_extra.append(np.full(len(got), lt / 1e9) if self.ti is None else got[:, self.ti])
+            extra = np.concatenate(decoded) if decoded else np.empty((0, len(self.names)))
+            t_extra = np.concatenate(t_extra) if t_extra else np.empty(0)
             t = np.concatenate([t, t_extra])
             vals = np.concatenate([vals, extra[:, np.asarray(self.keep, dtype=np.intp)]])
         if t.shape[0] > 1 and np.any(t[1:] < t[:-1]):
@@ -331,7 +437,9 @@ class _Acc:
             t, vals = t[order], vals[order]
         signals = [self.names[k] for k in self.keep]
         units = {self.names[k]: self.units[k] for k in range(len(self.names))}
-        return ChannelData(topic=self.channel.topic, signals=signals, units=units, t=t, values=vals)
+        precision = "float32" if any(self.widths[k] == 4 for k in self.keep) else "float64"
+        return ChannelData(topic=self.channel.topic, signals=signals, units=units, t=t, values=vals,
+                           precision=precision)
 
 
 def _inflate(pending: list[tuple[str, memoryview, int, int]],
@@ -400,9 +508,10 @@ def _decompress(compression: str, data, size: int) -> bytes:
 class _LogReader:
     """The state of one read: schemas, channels, metadata, the kernel's tables and the pending chunks."""
 
-    def __init__(self, hints: dict[int, int], slack: int = 0) -> None:
-        self.hints = hints
-        self.slack = slack
+    def __init__(self, hints: dict[int, int], slack: int = 0, rows: dict[str, int] | None = None) -> None:
+        self.hints = hints   # messages per channel id
+        self.slack = slack   # rows the hints may not cover
+        self.rows_by_topic = rows or {}
         self.schemas: dict[int, Schema] = {}
         self.accs: dict[int, _Acc] = {}
         self.metadata: dict[str, dict[str, str]] = {}
@@ -410,7 +519,7 @@ class _LogReader:
         self.slots: list[_Acc] = []
         self.slot_of_cid = np.full(1 << 16, _UNKNOWN, dtype=np.int64)
         self.other = np.empty((4096, 3), dtype=np.int64)
-        self.state = np.zeros(2, dtype=np.int64)
+        self.state = np.zeros(3, dtype=np.int64)
         self.pending: list[tuple[str, memoryview, int, int]] = []  # (compression, data, size, crc)
         self.pending_bytes = 0
         self.pool: ThreadPoolExecutor | None = None
@@ -425,7 +534,15 @@ class _LogReader:
     def channel(self, rec: Channel) -> None:
         if rec.id in self.accs:
             return
-        acc = _Acc(rec, self.schemas.get(rec.schema_id), self.hints.get(rec.id, 0) + self.slack)
+        if rec.topic in self.rows_by_topic:    # exact, from the writer
+            hint = self.rows_by_topic[rec.topic]
+        else:   # messages times rows per message (at most 10: grown if short)
+            try:
+                per = min(max(int(rec.metadata.get("max_rows_per_message", "1")), 1), _HINT_ROWS)
+            except ValueError:
+                per = 1
+            hint = self.hints.get(rec.id, 0) * per + self.slack
+        acc = _Acc(rec, self.schemas.get(rec.schema_id), hint)
         self.accs[rec.id] = acc
         if acc.kind == "doubles":
             self.slot_of_cid[rec.id] = len(self.slots)
@@ -449,13 +566,13 @@ class _LogReader:
         """Flatten the slots' layouts into the kernel's arrays (again after a channel or a reallocation)."""
         slots = self.slots
         i64 = np.int64
-        self.rec_len = np.array([a.layout.size - REC_HEADER for a in slots], dtype=i64)
-        self.tag_lo = np.cumsum([0] + [len(a.tag_pos) for a in slots]).astype(i64)
-        self.tag_pos = np.array([p for a in slots for p in a.tag_pos], dtype=i64)
-        self.tag_want = np.array([b for a in slots for b in a.tag_want], dtype=np.uint8)
-        self.fld_lo = np.cumsum([0] + [len(a.src) for a in slots]).astype(i64)
-        self.fld_src = np.array([p for a in slots for p in a.src], dtype=i64)
-        self.fld_dst = np.array([d for a in slots for d in a.dst], dtype=i64)
+        self.f_base = np.cumsum([0] + [a.f_max + 1 for a in slots]).astype(i64)
+        self.f_max = np.array([a.f_max for a in slots], dtype=i64)
+        self.f_dst = np.array([d for a in slots for d in a.f_dst], dtype=i64)
+        self.f_width = np.array([w for a in slots for w in a.f_width], dtype=i64)
+        self.f_mark = np.zeros(max(int(self.f_base[-1]), 1), dtype=i64)
+        self.n_fields = np.array([len(a.numbers) for a in slots], dtype=i64)
+        self.has_t = np.array([0 if a.ti is None else 1 for a in slots], dtype=i64)
         self.n_vals = np.array([len(a.keep) for a in slots], dtype=i64)
         self.caps = np.array([a.cap for a in slots], dtype=i64)
         self.rows = np.array([a.rows for a in slots], dtype=i64)
@@ -515,9 +632,9 @@ class _LogReader:
         ci, pos = 0, int(starts[0])
         while True:
             status, ci, pos, arg = _decode_batch(
-                buf, starts, ends, ci, pos, self.slot_of_cid, self.rec_len, self.tag_lo, self.tag_pos,
-                self.tag_want, self.fld_lo, self.fld_src, self.fld_dst, self.n_vals, self.t_addr, self.v_addr,
-                self.rows, self.caps, self.other, self.state)
+                buf, starts, ends, ci, pos, self.slot_of_cid, self.f_base, self.f_max, self.f_dst, self.f_width,
+                self.f_mark, self.n_fields, self.has_t, self.n_vals, self.t_addr, self.v_addr, self.rows,
+                self.caps, self.other, self.state)
             if status == _DONE:
                 break
             if status == _NEED_PY:
@@ -539,7 +656,7 @@ class _LogReader:
             elif status == _FULL:
                 self._sync_rows()
                 acc = self.slots[arg]  # the counts fell short (no summary; chunks without message index)
-                acc.grow(acc.cap + max(acc.cap // 16, 4096))  # (resize zero-fills the new rows)
+                acc.grow(acc.cap + max(acc.cap // 4, 4096))  # (resize zero-fills the new rows)
                 self._tables()
             elif status == _OTHER_FULL:
                 self._take_other(buf)
@@ -566,8 +683,10 @@ class _LogReader:
 
 
 # --------------------------------------------------------------------------- the file
-def _summary_counts(fh: BinaryIO, size: int) -> dict[int, int] | None:
-    """Message counts per channel id from the summary's statistics; None without a valid summary."""
+def _summary_counts(fh: BinaryIO, size: int) -> tuple[dict[int, int], dict[str, int]] | None:
+    """``(message counts per channel id, row counts per topic)`` from the summary: its statistics and
+    the writer's :data:`rig.mcap_schema.ROWS_METADATA` record (``{}`` if it has none); None without a
+    valid summary."""
     tail_len = REC_HEADER + _FOOTER_LEN + len(MAGIC)
     if size < len(MAGIC) + tail_len:
         return None
@@ -576,45 +695,40 @@ def _summary_counts(fh: BinaryIO, size: int) -> dict[int, int] | None:
     op, length = REC_HDR.unpack_from(tail, 0)
     if tail[-len(MAGIC):] != MAGIC or op != _FOOTER or length != _FOOTER_LEN:
         return None
-    summary_start, offsets_start, _crc = struct.unpack_from("<QQI", tail, REC_HEADER)
+    summary_start, _offsets_start, _crc = struct.unpack_from("<QQI", tail, REC_HEADER)
     footer_pos = size - tail_len
     if not len(MAGIC) <= summary_start <= footer_pos:
         return None
-    start, stop = summary_start, (offsets_start if len(MAGIC) <= offsets_start <= footer_pos else footer_pos)
-    if offsets_start and start <= offsets_start <= footer_pos:  # jump to the statistics group
-        fh.seek(offsets_start)
-        section = fh.read(footer_pos - offsets_start)
-        pos = 0
-        while pos + REC_HEADER <= len(section):
-            op, length = REC_HDR.unpack_from(section, pos)
-            if op == _SUMMARY_OFFSET and length >= 17:
-                group_op, group_start, group_len = struct.unpack_from("<BQQ", section, pos + REC_HEADER)
-                if group_op == _STATISTICS and summary_start <= group_start <= group_start + group_len <= footer_pos:
-                    start, stop = group_start, group_start + group_len
-                    break
-            pos += REC_HEADER + length
-    fh.seek(start)
-    section = fh.read(stop - start)
+    fh.seek(summary_start)
+    section = fh.read(footer_pos - summary_start)   # chunk indexes: ~100 bytes per 0.1 s of a run
+    counts: dict[int, int] | None = None
+    rows: dict[str, int] = {}
     pos = 0
     while pos + REC_HEADER <= len(section):
         op, length = REC_HDR.unpack_from(section, pos)
+        body = section[pos + REC_HEADER:pos + REC_HEADER + length]
         if op == _STATISTICS:
-            body = section[pos + REC_HEADER:pos + REC_HEADER + length]
-            return dict(Statistics.read(ReadDataStream(BytesIO(body))).channel_message_counts)
+            counts = dict(Statistics.read(ReadDataStream(BytesIO(body))).channel_message_counts)
+        elif op == _METADATA_INDEX and length >= 20:
+            offset, rec_len, name_len = struct.unpack_from("<QQI", body, 0)
+            if bytes(body[20:20 + name_len]) == ROWS_METADATA.encode() and offset + rec_len <= footer_pos:
+                fh.seek(offset + REC_HEADER)
+                meta = Metadata.read(ReadDataStream(BytesIO(fh.read(max(rec_len - REC_HEADER, 0)))))
+                rows = {str(k): int(v) for k, v in meta.metadata.items() if str(v).isdigit()}
         pos += REC_HEADER + length
-    return None
+    return None if counts is None else (counts, rows)
 
 
 def _index_counts(fh: BinaryIO, size: int) -> tuple[dict[int, int], int]:
     """Row counts for a file without a summary: ``(counts per channel id, slack)``.
 
-    The counts come from the message-index records; ``slack`` bounds the messages per channel of the
-    complete chunks they do not cover (none follow the chunk, or the file ends among them): a chunk's
-    uncompressed size over the smallest message record. Room for the slack is allocated but, unused,
-    never touched (not resident).
+    The counts come from the message-index records (messages); ``slack`` bounds the rows per channel
+    of the complete chunks they do not cover (none follow the chunk, or the file ends among them): a
+    chunk's uncompressed size over the smallest row (its ``t``). Room for the slack is allocated but,
+    unused, never touched (not resident).
     """
     counts: dict[int, int] = {}
-    least = REC_HEADER + MSG_HEADER  # the smallest message record
+    least = 8  # the smallest row: its t
     slack = 0
     last = 0  # uncompressed size of the last complete chunk while only message indexes followed it
     indexed = False  # ... and whether any did
@@ -684,7 +798,8 @@ def _walk(fh: BinaryIO, size: int, state: _LogReader) -> bool:
             state.schema(Schema.read(ReadDataStream(BytesIO(body))))
         elif op == _METADATA:
             rec = Metadata.read(ReadDataStream(BytesIO(body)))
-            state.metadata[rec.name] = dict(rec.metadata)
+            if rec.name != ROWS_METADATA:   # the writer's row counts: for allocation only
+                state.metadata[rec.name] = dict(rec.metadata)
         elif op == _FOOTER:
             return length == _FOOTER_LEN and read(len(MAGIC)) == MAGIC
 
@@ -711,13 +826,16 @@ def read_log(path: str | Path) -> LogData:
             raise ValueError(f"{path}: not an MCAP file ({what})")
         size = fh.seek(0, 2)
         errors = (struct.error, UnicodeDecodeError, ValueError, MemoryError, IndexError, OverflowError)
+        rows: dict[str, int] = {}
         try:  # row counts, to allocate every channel's arrays once
-            hints, slack = _summary_counts(fh, size), 0
-            if hints is None:
+            summary, slack = _summary_counts(fh, size), 0
+            if summary is None:
                 hints, slack = _index_counts(fh, size)
+            else:
+                hints, rows = summary
         except errors:
             hints, slack = {}, 0
-        state = _LogReader(hints, slack)
+        state = _LogReader(hints, slack, rows)
         try:
             try:
                 footer = _walk(fh, size, state)

@@ -1,14 +1,18 @@
 """Wire format shared by the MCAP log writer and reader: schemas, field names, record layout.
 
-Every signal channel of a run log carries one protobuf message per row: a
-dynamically generated proto3 message type with only ``double`` fields, ``t``
-first, stored as a FileDescriptorSet in the channel's schema so any standard
-MCAP viewer can decode it. Events are JSON with a JSON schema.
+Every signal channel of a run log is a dynamically generated proto3 message
+type whose fields are all ``repeated`` ``double`` or ``float`` (``t`` first,
+always ``double``), stored as a FileDescriptorSet in the channel's schema so
+any standard MCAP viewer can decode it. One message carries a batch of rows
+(the rows that arrived together, at most :data:`MAX_ROWS_PER_MESSAGE`), column
+by column: a message record costs 31 bytes of header and a 16-byte message
+index entry, which per row at 1 kHz would be a third of the log. Events are
+JSON with a JSON schema.
 
-:class:`RecordLayout` is the byte layout of one MCAP message record carrying
-such a row; it lets :mod:`rig.mcap_writer` encode and :mod:`rig.mcap_reader`
-decode whole blocks of rows with numpy. :func:`decode_doubles` is the generic
-(slow) protobuf decoder for rows that do not fit the fixed layout.
+:class:`BatchLayout` is the byte layout of one MCAP message record carrying a
+batch; it lets :mod:`rig.mcap_writer` encode whole blocks of rows with numpy.
+:func:`decode_rows` is the generic (slow) protobuf decoder for messages the
+reader's kernel does not take (another writer's, other field order).
 
 This module is internal to ``rig.mcap_*``; the public API is :mod:`rig.mcap_log`.
 """
@@ -17,7 +21,7 @@ from __future__ import annotations
 
 import re
 import struct
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 from google.protobuf import descriptor_pb2
@@ -25,9 +29,9 @@ from mcap.opcode import Opcode
 from mcap.records import Schema
 
 __all__ = [
-    "EVENTS_TOPIC", "EVENT_SCHEMA_NAME", "EVENT_JSON_SCHEMA", "PROTO_PACKAGE", "MAGIC", "MSG_HEADER",
-    "REC_HEADER", "REC_HDR", "varint", "field_identifier", "message_type_name", "signal_schema", "RecordLayout",
-    "uniform_groups", "double_fields", "decode_doubles",
+    "EVENTS_TOPIC", "EVENT_SCHEMA_NAME", "MAX_ROWS_PER_MESSAGE", "ROWS_METADATA", "EVENT_JSON_SCHEMA", "PROTO_PACKAGE", "MAGIC", "MSG_HEADER",
+    "REC_HEADER", "REC_HDR", "varint", "field_identifier", "message_type_name", "signal_schema", "BatchLayout",
+    "numeric_fields", "decode_rows",
 ]
 
 EVENTS_TOPIC = "/events"
@@ -37,6 +41,10 @@ MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 MSG_HEADER = 22  # channel_id u16, sequence u32, log_time u64, publish_time u64
 REC_HEADER = 9  # opcode u8, length u64
 REC_HDR = struct.Struct("<BQ")  # the record header: opcode, length
+#: the most rows one message carries (0.1 s at 1 kHz: a chunk's span in a real-time run)
+MAX_ROWS_PER_MESSAGE = 100
+#: name of the metadata record with the exact row count of every signal channel (written at close)
+ROWS_METADATA = "rig.rows"
 
 EVENT_JSON_SCHEMA = {
     "title": EVENT_SCHEMA_NAME,
@@ -85,23 +93,29 @@ def message_type_name(topic: str) -> str:
     return ("M" + name) if name[0].isdigit() else name
 
 
-def signal_schema(type_name: str, names: Sequence[str]) -> bytes:
+def signal_schema(type_name: str, names: Sequence[str], widths: Sequence[int] | None = None) -> bytes:
     """Build the schema of a signal channel: a serialized FileDescriptorSet of one proto3 message.
+
+    Every field is ``repeated`` (packed: proto3's default), so one message carries a batch of rows,
+    column by column.
 
     Args:
         type_name: Message type name (unique within the log), placed in package ``rig.log``.
-        names: Signal names in field-number order (``t`` first); they become ``double`` fields
-            numbered from 1, with identifiers made by :func:`field_identifier`.
+        names: Signal names in field-number order (``t`` first); they become fields numbered from 1,
+            with identifiers made by :func:`field_identifier`.
+        widths: Bytes per value of each field: 8 (``double``) or 4 (``float``); default all 8.
 
     Returns:
         The bytes to store as the MCAP schema data (encoding ``"protobuf"``).
     """
+    widths = [8] * len(names) if widths is None else list(widths)
     taken: set[str] = set()
     msg = descriptor_pb2.DescriptorProto(name=type_name)
-    for number, name in enumerate(names, start=1):
-        msg.field.add(name=field_identifier(name, taken), number=number,
-                      type=descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE,
-                      label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL)
+    for number, (name, width) in enumerate(zip(names, widths), start=1):
+        ftype = descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE if width == 8 else \
+            descriptor_pb2.FieldDescriptorProto.TYPE_FLOAT
+        msg.field.add(name=field_identifier(name, taken), number=number, type=ftype,
+                      label=descriptor_pb2.FieldDescriptorProto.LABEL_REPEATED)
     fdp = descriptor_pb2.FileDescriptorProto(name=f"rig/log/{type_name}.proto", package=PROTO_PACKAGE,
                                              syntax="proto3")
     fdp.message_type.append(msg)
@@ -109,92 +123,56 @@ def signal_schema(type_name: str, names: Sequence[str]) -> bytes:
 
 
 # --------------------------------------------------------------------------- record layout
-class RecordLayout:
-    """Byte layout of one MCAP message record carrying a protobuf message of double fields.
+class BatchLayout:
+    """Byte layout of one MCAP message record carrying ``rows`` rows of a channel, column by column.
 
-    The record is the packed structured dtype
-    ``[op u8, length u64, channel_id u16, sequence u32, log_time u64, publish_time u64,
-    (tag_1, value_1 f8), ..., (tag_N, value_N f8)]``; the part after ``publish_time`` is exactly the
-    protobuf encoding of the row (fields in number order, each present). Encoding and decoding
-    scatter/gather bytes at the offsets computed here.
+    The record is ``[op u8, length u64, channel_id u16, sequence u32, log_time u64, publish_time u64]``
+    followed by the protobuf message: per field, in number order, its tag (wire type 2), the byte length
+    as a varint and ``rows`` packed little-endian values (``double`` or ``float``). That is exactly how
+    protobuf encodes a message of packed repeated fields, so any protobuf runtime decodes it.
 
     Args:
         numbers: Protobuf field numbers, in wire order.
+        widths: Bytes per value of each field (8 or 4).
+        rows: Rows per message (>= 1).
     """
 
-    def __init__(self, numbers: Sequence[int]):
-        tags = [varint((num << 3) | 1) for num in numbers]
-        fields: list[tuple[str, Any]] = [("op", "u1"), ("len", "<u8"), ("cid", "<u2"), ("seq", "<u4"),
-                                         ("log", "<u8"), ("pub", "<u8")]
-        for k, tag in enumerate(tags):
-            fields.append((f"g{k}", "u1") if len(tag) == 1 else (f"g{k}", "u1", (len(tag),)))
-            fields.append((f"v{k}", "<f8"))
-        self.dtype = np.dtype(fields)  # packed (align=False)
-        self.size = self.dtype.itemsize
-        self.payload_size = self.size - REC_HEADER - MSG_HEADER
-        off = {name: self.dtype.fields[name][1] for name in self.dtype.names}
-        self.value_pos = np.array([off[f"v{k}"] + j for k in range(len(tags)) for j in range(8)], dtype=np.intp)
-        self.log_pos = np.arange(off["log"], off["log"] + 8, dtype=np.intp)
-        self.tag_pos = np.array([off[f"g{k}"] + j for k, t in enumerate(tags) for j in range(len(t))],
-                                dtype=np.intp)
-        self.tag_want = np.frombuffer(b"".join(tags), dtype="u1")
-        # the same offsets as runs of uniform stride, for strided (copy-free) views on contiguous records
-        self.value_groups = uniform_groups([off[f"v{k}"] for k in range(len(tags))])
-        self.tag_groups = []  # (first, step, count, expected bytes) per tag-byte index
-        for b in range(max((len(t) for t in tags), default=0)):
-            idx = [k for k, t in enumerate(tags) if len(t) > b]
-            want = np.array([tags[k][b] for k in idx], dtype="u1")
-            done = 0
-            for first, step, count in uniform_groups([off[f"g{k}"] + b for k in idx]):
-                self.tag_groups.append((first, step, count, want[done:done + count]))
-                done += count
-        self.log_offset = off["log"]
-
-    def strided(self, buf: Any, pos: int, k: int, first: int, step: int, count: int, dtype: str) -> np.ndarray:
-        """View ``count`` items at ``first + step*j`` of each of ``k`` contiguous records from ``pos``."""
-        return np.ndarray(shape=(k, count), dtype=dtype, buffer=buf, offset=pos + first,
-                          strides=(self.size, step))
+    def __init__(self, numbers: Sequence[int], widths: Sequence[int], rows: int):
+        self.rows = int(rows)
+        self.widths = [int(w) for w in widths]
+        head = bytearray()
+        self.data_offsets: list[int] = []
+        pos = REC_HEADER + MSG_HEADER
+        for num, width in zip(numbers, self.widths):
+            pre = varint((num << 3) | 2) + varint(self.rows * width)
+            head += pre
+            pos += len(pre)
+            self.data_offsets.append(pos)
+            head += bytes(self.rows * width)
+            pos += self.rows * width
+        self.size = pos
+        self.payload = bytes(head)  # the message with zero values
 
     def template(self, cid: int) -> np.ndarray:
         """One record as bytes with everything but times and values filled in."""
-        row = np.zeros(1, dtype=self.dtype)
-        row["op"] = int(Opcode.MESSAGE)
-        row["len"] = self.size - REC_HEADER
-        row["cid"] = cid
-        raw = row.view("u1").copy()
-        raw[self.tag_pos] = self.tag_want
-        return raw
-
-
-def uniform_groups(positions: Sequence[int]) -> list[tuple[int, int, int]]:
-    """Split increasing offsets into runs ``(first, step, count)`` of constant step."""
-    groups: list[tuple[int, int, int]] = []
-    i, n = 0, len(positions)
-    while i < n:
-        if i + 1 == n:
-            groups.append((positions[i], 1, 1))
-            break
-        step = positions[i + 1] - positions[i]
-        j = i + 1
-        while j + 1 < n and positions[j + 1] - positions[j] == step:
-            j += 1
-        groups.append((positions[i], step, j - i + 1))
-        i = j + 1
-    return groups
+        rec = struct.pack("<BQHIQQ", int(Opcode.MESSAGE), self.size - REC_HEADER, cid, 0, 0, 0) + self.payload
+        return np.frombuffer(rec, dtype="u1").copy()
 
 
 # --------------------------------------------------------------------------- decoding helpers
-def double_fields(schema: Schema) -> list[tuple[int, str]]:
-    """(number, name) of the message's fields, sorted by number, if all are singular doubles."""
+def numeric_fields(schema: Schema) -> list[tuple[int, str, int]]:
+    """``(number, name, width)`` of the message's fields, by number, if all are ``double`` (8) or
+    ``float`` (4), singular or repeated; ``[]`` otherwise (a schema this reader does not decode)."""
     fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
     want = schema.name.lstrip(".")
+    width = {descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE: 8, descriptor_pb2.FieldDescriptorProto.TYPE_FLOAT: 4}
     for fdp in fds.file:
         for msg in fdp.message_type:
             full = f"{fdp.package}.{msg.name}" if fdp.package else msg.name
             if full == want:
-                if any(f.type != f.TYPE_DOUBLE or f.label == f.LABEL_REPEATED for f in msg.field):
+                if any(f.type not in width for f in msg.field):
                     return []
-                return sorted((f.number, f.name) for f in msg.field)
+                return sorted((f.number, f.name, width[f.type]) for f in msg.field)
     return []
 
 
@@ -210,25 +188,47 @@ def _varint_at(data: bytes, pos: int) -> tuple[int, int]:
             return value, pos
 
 
-def decode_doubles(data: bytes, numbers: list[int]) -> list[float]:
-    """Generic protobuf decode of a message with double fields (absent fields are 0.0, proto3)."""
+def decode_rows(data: bytes, numbers: list[int], widths: list[int]) -> np.ndarray:
+    """Generic protobuf decode of a message of ``double``/``float`` fields into rows ``(n, len(numbers))``.
+
+    Packed and unpacked encodings are both accepted; a message whose fields are all singular values
+    is one row (absent fields are 0.0, proto3). A field with fewer values than the longest is padded
+    with NaN (another writer's message that does not hold whole rows).
+    """
     col = {num: k for k, num in enumerate(numbers)}
-    row = [0.0] * len(numbers)
+    got: list[list[float]] = [[] for _ in numbers]
     pos, n = 0, len(data)
     while pos < n:
         key, pos = _varint_at(data, pos)
         number, wire = key >> 3, key & 7
+        k = col.get(number)
         if wire == 1:
-            if number in col:
-                row[col[number]] = struct.unpack_from("<d", data, pos)[0]
+            if k is not None:
+                got[k].append(struct.unpack_from("<d", data, pos)[0])
             pos += 8
+        elif wire == 5:
+            if k is not None:
+                got[k].append(struct.unpack_from("<f", data, pos)[0])
+            pos += 4
         elif wire == 0:
             _value, pos = _varint_at(data, pos)
         elif wire == 2:
             length, pos = _varint_at(data, pos)
+            if k is not None:
+                w = widths[k]
+                if length % w:
+                    raise ValueError(f"field {number}: {length} bytes is not a whole number of values")
+                got[k].extend(struct.unpack_from(f"<{length // w}{'d' if w == 8 else 'f'}", data, pos))
             pos += length
-        elif wire == 5:
-            pos += 4
         else:
             raise ValueError(f"unsupported protobuf wire type {wire}")
-    return row
+        if pos > n:
+            raise ValueError("message ends inside a field")
+    rows = max((len(g) for g in got), default=0) or 1
+    out = np.full((rows, len(numbers)), np.nan)
+    for k, g in enumerate(got):
+        if not g and rows == 1:
+            out[0, k] = 0.0
+        else:
+            out[:len(g), k] = g
+    return out

@@ -1,37 +1,36 @@
 """MCAP run-log writer: :class:`LogWriter`.
 
-Writing encodes a whole block of rows at once with numpy: a packed structured
-dtype of ``[tag byte(s), float64]`` per field *is* the protobuf wire format of
-a row (proto3 accepts explicitly present zeros), and the same trick prefixes
-each row with its MCAP message-record header (:class:`rig.mcap_schema.RecordLayout`).
-The encoded records are appended to the open chunk of :class:`mcap.writer.Writer`
-in bulk, doing exactly what ``Writer.add_message`` would per row. Chunks are
-small (64 KiB, ~0.15 s of the emulated stand's rows at 1 kHz) and also closed
-once they span ``chunk_duration_s`` of log time (the logger process uses
-0.1 s), and each completed chunk is flushed to the OS at once, so a killed
-writer loses at most one chunk: well under a second of data.
+A block of rows becomes as few messages as :data:`rig.mcap_schema.MAX_ROWS_PER_MESSAGE`
+allows (one per logger block in a real-time run: 10 rows at 1 kHz), each the
+protobuf encoding of packed repeated fields, column by column
+(:class:`rig.mcap_schema.BatchLayout`), encoded for all messages of a block at
+once with numpy and appended to the open chunk of :class:`mcap.writer.Writer`
+in bulk, doing exactly what ``Writer.add_message`` would per message. A
+channel stores its signals as ``double`` or, by choice, ``float``
+(``precision="float32"``, see :meth:`LogWriter.add_channel`); ``t`` is always
+``double``. Chunks are small (64 KiB) and also closed once they span
+``chunk_duration_s`` of log time (the logger process uses 0.1 s), and each
+completed chunk is flushed to the OS at once, so a killed writer loses at most
+one chunk: well under a second of data. At close, a metadata record
+(:data:`rig.mcap_schema.ROWS_METADATA`) gives every channel's row count.
 
 Chunks are compressed with zstd (standard MCAP chunk compression: every MCAP
-reader and viewer decodes it) with parameters tuned for rows of float64
-protobuf fields, chosen per chunk by how the rows arrive:
+reader and viewer decodes it) with parameters chosen per chunk by how the rows
+arrive:
 
 * rows written as they come (blocks shorter than :data:`BULK_SPAN_S` of log
   time: the logger process of a real-time run): :data:`ZSTD_SMALL`, optimal
-  parsing with 3-byte matches (a double's top bytes and the next field's
-  tag): chunks ~23 % smaller than with zstd's default level 3, at ~40 MB/s of
-  records (the writer then takes ~1.9 s per minute of 1 kHz stand rows
-  instead of ~0.9 s: ~3 % of a core);
+  parsing with 3-byte matches, a few percent smaller than zstd's level 3 on
+  these columns at a cost of ~2 % of a core at 1 kHz;
 * rows written in bulk (longer blocks: a stepped run, or a logger catching up
   after a stall): :data:`ZSTD_FAST`, level 3 with 4-byte matches, as fast as
-  level 3 (~400 MB/s) and ~7 % smaller, so a stepped run is not held up by its
-  logger (the tuned parameters would make ``rig simulate`` ~4x slower).
+  level 3 (~400 MB/s), so a stepped run is not held up by its logger.
 
 The chunk takes the parameters of the block that closes it. ``compression_level``
 selects one plain zstd level for every chunk instead. What is left of a 1 kHz
-log is mostly the low mantissa bytes of signals that change every tick (no
-lossless byte compressor gets them: a byte-shuffle would, a little, but no
-viewer could decode the messages then) and the message indexes (16 bytes per
-message, uncompressed: 5.8 MB/min for 6 channels at 1 kHz).
+log is mostly the low mantissa bytes of signals that change every tick: no
+lossless byte compressor gets them (``tests/bench/test_bench_logs.py`` measures
+the sizes).
 """
 
 from __future__ import annotations
@@ -49,10 +48,14 @@ from mcap.opcode import Opcode
 from mcap.records import Chunk, ChunkIndex, MessageIndex
 from mcap.writer import CompressionType, IndexType, Writer
 
-from rig.mcap_schema import (EVENT_JSON_SCHEMA, EVENT_SCHEMA_NAME, EVENTS_TOPIC, MSG_HEADER, PROTO_PACKAGE,
-                             REC_HEADER, RecordLayout, message_type_name, signal_schema, varint)
+from rig.mcap_schema import (EVENT_JSON_SCHEMA, EVENT_SCHEMA_NAME, EVENTS_TOPIC, MAX_ROWS_PER_MESSAGE, MSG_HEADER,
+                             PROTO_PACKAGE, REC_HEADER, ROWS_METADATA, BatchLayout, message_type_name,
+                             signal_schema)
 
-__all__ = ["LogWriter", "ZSTD_SMALL", "ZSTD_FAST", "BULK_SPAN_S"]
+__all__ = ["LogWriter", "ZSTD_SMALL", "ZSTD_FAST", "BULK_SPAN_S", "PRECISIONS"]
+
+#: storage precision -> bytes per value
+PRECISIONS = {"float64": 8, "float32": 4}
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE,
                 "": CompressionType.NONE}
@@ -138,20 +141,23 @@ def _make_writer(fh, chunk_size: int, compression: str, level: int | None) -> Wr
 
 
 class _ChannelSpec:
-    """Encoding state of one signal channel: its record layout, a template record and a row struct."""
+    """Encoding state of one signal channel: field widths, and a record layout per message size."""
 
-    def __init__(self, cid: int, names: list[str]):
+    def __init__(self, cid: int, names: list[str], widths: list[int]):
         self.cid = cid
         self.names = names
-        self.layout = RecordLayout(range(1, len(names) + 1))
-        self.template = self.layout.template(cid)
-        # the same record for a few rows with struct: a one- or two-byte tag ("B"/"H") per field
-        tags = [varint((num << 3) | 1) for num in range(1, len(names) + 1)]
-        self.row_struct = struct.Struct("<BQHIQQ" + "".join("Bd" if len(t) == 1 else "Hd" for t in tags))
-        assert self.row_struct.size == self.layout.size
-        self.row_args: list[Any] = [int(Opcode.MESSAGE), self.layout.size - REC_HEADER, cid, 0, 0, 0]
-        for tag in tags:
-            self.row_args += [int.from_bytes(tag, "little"), 0.0]
+        self.widths = widths
+        self.dtypes = ["<f8" if w == 8 else "<f4" for w in widths]
+        self.rows = 0
+        self._layouts: dict[int, tuple[BatchLayout, np.ndarray]] = {}
+
+    def layout(self, rows: int) -> tuple[BatchLayout, np.ndarray]:
+        """The layout of a message of ``rows`` rows and its template record (cached)."""
+        hit = self._layouts.get(rows)
+        if hit is None:
+            lay = BatchLayout(range(1, len(self.names) + 1), self.widths, rows)
+            hit = self._layouts[rows] = (lay, lay.template(self.cid))
+        return hit
 
 
 class _FastMessageIndex(MessageIndex):
@@ -172,6 +178,16 @@ class _FastMessageIndex(MessageIndex):
         stream.write(body)
 
 
+def _utf8(value: object) -> str:
+    """``str(value)`` that encodes as UTF-8: a lone surrogate (e.g. from a file name) becomes ``\\udXXX``."""
+    text = str(value)
+    try:
+        text.encode("utf-8")
+        return text
+    except UnicodeEncodeError:
+        return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
 class LogWriter:
     """Writes one run to an MCAP file.
 
@@ -185,6 +201,7 @@ class LogWriter:
         compression_level: zstd only: None (default) for :data:`ZSTD_SMALL` on rows written as they
             come and :data:`ZSTD_FAST` on bulk writes (see the module docstring), or one zstd level
             (1..22) for every chunk.
+        max_rows_per_message: The most rows one message carries (1: a message per row).
 
     Example:
         >>> with LogWriter("run.mcap") as log:          # doctest: +SKIP
@@ -193,7 +210,11 @@ class LogWriter:
     """
 
     def __init__(self, path: str | Path, *, chunk_size: int = 64 * 1024, compression: str = "zstd",
-                 profile: str = "", chunk_duration_s: float | None = 0.5, compression_level: int | None = None):
+                 profile: str = "", chunk_duration_s: float | None = 0.5, compression_level: int | None = None,
+                 max_rows_per_message: int = MAX_ROWS_PER_MESSAGE):
+        if not 1 <= int(max_rows_per_message) <= 100000:
+            raise ValueError(f"max_rows_per_message must be 1..100000, got {max_rows_per_message!r}")
+        self._max_rows = int(max_rows_per_message)
         if compression not in _COMPRESSION:
             raise ValueError(f"compression must be one of zstd, lz4, none; got {compression!r}")
         self.path = Path(path)
@@ -218,16 +239,22 @@ class LogWriter:
                       and hasattr(w, "_Writer__chunk_size"))
 
     # ------------------------------------------------------------------ channels
-    def add_channel(self, topic: str, signals: Sequence[tuple[str, str]]) -> None:
+    def add_channel(self, topic: str, signals: Sequence[tuple[str, str]], precision: str = "float64") -> None:
         """Register a signal channel.
 
         Args:
             topic: MCAP topic, e.g. ``"/measurements"``.
             signals: ``[(name, unit), ...]``; a first field ``t`` [s] is added automatically.
+            precision: How the signals are stored: ``"float64"`` (protobuf ``double``: exact) or
+                ``"float32"`` (``float``: 24-bit mantissa, relative rounding <= 6e-8; half the bytes).
+                ``t`` is always ``double``.
 
         Raises:
-            ValueError: Duplicate topic, duplicate signal names, or a signal named ``t``.
+            ValueError: Duplicate topic, duplicate signal names, a signal named ``t``, an unknown
+                precision.
         """
+        if precision not in PRECISIONS:
+            raise ValueError(f"channel {topic!r}: precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
         self._check_open()
         if topic in self._channels or topic == EVENTS_TOPIC:
             raise ValueError(f"channel {topic!r} already exists")
@@ -243,19 +270,25 @@ class LogWriter:
         while type_name in self._types:
             type_name, k = f"{base}{k}", k + 1
         self._types.add(type_name)
+        widths = [8] + [PRECISIONS[precision]] * (len(names) - 1)
         sid = self._writer.register_schema(name=f"{PROTO_PACKAGE}.{type_name}", encoding="protobuf",
-                                           data=signal_schema(type_name, names))
+                                           data=signal_schema(type_name, names, widths))
         cid = self._writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=sid,
-                                            metadata={"signals": json.dumps(names), "units": json.dumps(units)})
-        self._channels[topic] = _ChannelSpec(cid, names)
+                                            metadata={"signals": json.dumps(names), "units": json.dumps(units),
+                                                      "precision": precision,
+                                                      "max_rows_per_message": str(self._max_rows)})
+        self._channels[topic] = _ChannelSpec(cid, names, widths)
 
     # ------------------------------------------------------------------ data
     def write_block(self, topic: str, t_s: np.ndarray, values: np.ndarray) -> None:
-        """Write rows to a channel, one MCAP message per row.
+        """Write rows to a channel: one MCAP message per at most ``max_rows_per_message`` rows.
+
+        The block's rows go into as few messages as that allows (the last one may be shorter); a
+        message's log and publish time are those of its first row.
 
         Args:
             topic: A topic registered with :meth:`add_channel`.
-            t_s: Row times in seconds, shape ``(n,)``; log and publish time are ``round(t*1e9)`` ns.
+            t_s: Row times in seconds, shape ``(n,)``, non-decreasing; log time is ``round(t*1e9)`` ns.
             values: Shape ``(n, m)`` (m = number of signals of the channel), float64.
 
         Raises:
@@ -277,56 +310,47 @@ class LogWriter:
             raise ValueError(f"channel {topic!r}: values shape {vals.shape}, expected ({n}, {m})")
         if n == 0:
             return
-        bulk = False
-        if n <= 8:  # a few rows: plain struct packing beats numpy's per-call overhead
-            times = []
-            parts = []
-            args = list(spec.row_args)
-            pack = spec.row_struct.pack
-            for ti, row in zip(t.tolist(), vals.tolist()):
-                if not (math.isfinite(ti) and ti >= 0.0):
-                    raise ValueError(f"channel {topic!r}: times must be finite and >= 0")
-                lt = round(ti * 1e9)
-                times.append(lt)
-                args[4] = args[5] = lt
-                args[7::2] = [ti, *row]
-                parts.append(pack(*args))
-            buf = b"".join(parts)
-        else:
-            ns_f = np.rint(t * 1e9)
-            if not np.all(np.isfinite(ns_f)) or ns_f.min() < 0:
-                raise ValueError(f"channel {topic!r}: times must be finite and >= 0")
-            ns = ns_f.astype(np.uint64)
-            bulk = float(ns_f.max() - ns_f.min()) >= BULK_SPAN_S * 1e9
-            lay = spec.layout
-            rec = np.empty((n, lay.size), dtype="u1")
-            rec[:] = spec.template
-            lay.strided(rec, 0, n, lay.log_offset, 8, 1, "<u8")[:, 0] = ns
-            lay.strided(rec, 0, n, lay.log_offset + 8, 8, 1, "<u8")[:, 0] = ns  # publish_time
-            col = -1  # column -1 is t
-            for first, step, count in lay.value_groups:
-                view = lay.strided(rec, 0, n, first, step, count, "<f8")
-                if col == -1:
-                    view[:, 0] = t
-                    view[:, 1:] = vals[:, :count - 1]
-                else:
-                    view[:] = vals[:, col:col + count]
-                col += count
-            buf = rec.reshape(-1).data if self._fast else rec.tobytes()
-            times = ns.tolist()
-        size = spec.layout.size
+        ns_f = np.rint(t * 1e9)
+        if not np.all(np.isfinite(ns_f)) or ns_f.min() < 0:
+            raise ValueError(f"channel {topic!r}: times must be finite and >= 0")
+        ns = ns_f.astype(np.uint64)
+        bulk = float(ns_f.max() - ns_f.min()) >= BULK_SPAN_S * 1e9
         if isinstance(self._writer, _Writer):
             self._writer.rig_bulk = bulk  # the compression of chunks this block closes
+        per = self._max_rows
+        full, rest = divmod(n, per)
+        if full:
+            self._write_messages(spec, t[:full * per], vals[:full * per], ns[:full * per:per], per)
+        if rest:
+            self._write_messages(spec, t[full * per:], vals[full * per:], ns[full * per:full * per + 1], rest)
+        spec.rows += n
+        self._maybe_close_chunk()
+        self._flush_file()
+
+    def _write_messages(self, spec: _ChannelSpec, t: np.ndarray, vals: np.ndarray, ns: np.ndarray,
+                        rows: int) -> None:
+        """Encode ``len(ns)`` messages of ``rows`` rows each and append them to the open chunk."""
+        lay, template = spec.layout(rows)
+        k = ns.shape[0]
+        rec = np.empty((k, lay.size), dtype="u1")
+        rec[:] = template
+        times = np.ndarray((k, 2), dtype="<u8", buffer=rec, offset=REC_HEADER + 6, strides=(lay.size, 8))
+        times[:, 0] = ns
+        times[:, 1] = ns
+        for col, (off, dtype) in enumerate(zip(lay.data_offsets, spec.dtypes)):
+            width = 8 if dtype == "<f8" else 4
+            view = np.ndarray((k, rows), dtype=dtype, buffer=rec, offset=off, strides=(lay.size, width))
+            src = t if col == 0 else vals[:, col - 1]
+            view[:] = src.reshape(k, rows)
+        buf = rec.reshape(-1).data if self._fast else rec.tobytes()
+        times_ns = ns.tolist()
         if self._fast:
-            self._append_fast(spec.cid, buf, size, times)
+            self._append_fast(spec.cid, buf, lay.size, times_ns)
         else:
             start = REC_HEADER + MSG_HEADER
             add = self._writer.add_message
-            cid = spec.cid
-            for i, lt in enumerate(times):
-                add(cid, lt, buf[i * size + start:(i + 1) * size], lt)
-        self._maybe_close_chunk()
-        self._flush_file()
+            for i, lt in enumerate(times_ns):
+                add(spec.cid, lt, buf[i * lay.size + start:(i + 1) * lay.size], lt)
 
     def _flush_file(self) -> None:
         """Flush the file when a chunk was completed since the last flush (always if unknown)."""
@@ -420,7 +444,7 @@ class LogWriter:
             data: Key/value pairs.
         """
         self._check_open()
-        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        self._writer.add_metadata(name, {_utf8(k): _utf8(v) for k, v in data.items()})
         self._fh.flush()
 
     def flush(self) -> None:
@@ -434,6 +458,9 @@ class LogWriter:
             return
         self._closed = True
         try:
+            if self._channels:  # exact row counts: the reader allocates its arrays from them
+                self._writer.add_metadata(ROWS_METADATA, {topic: str(spec.rows) for topic, spec in
+                                                          self._channels.items()})
             self._writer.finish()
         finally:
             self._fh.close()

@@ -166,16 +166,18 @@ def logged_run_args(command: str, overrides: dict) -> tuple[argparse.Namespace, 
 def replay_stepped(kind: str, log: LogData, files: dict[str, str], out: Path) -> list[str]:
     """Run it again into ``out``; notes on what may differ."""
     run, notes = log.metadata.get("run", {}), []
+    precision = run.get("log_precision") if run.get("log_precision") in ("float32", "float64") else None
     if kind == "bus":
         from rig.bus_scenario import load_bus_scenario
         from rig.bus_simulate import simulate_bus
         veh = load_bus_scenario(files["scenario"]).vehicle_path
         if Path(veh).resolve() != Path(files["vehicle_config"]).resolve():
             notes.append(f"the scenario now names the vehicle {veh}, the log {files['vehicle_config']}")
-        simulate_bus(files["scenario"], out, progress=False)
+        simulate_bus(files["scenario"], out, progress=False, log_precision=precision)
     elif kind == "simulate":
         from rig.simulate import simulate
-        simulate(files["cyclogram"], out, stand_config=files["stand_config"], dt=float(run.get("dt_s", 1e-3)))
+        simulate(files["cyclogram"], out, stand_config=files["stand_config"], dt=float(run.get("dt_s", 1e-3)),
+                 log_precision=precision)
     else:
         from rig.run_setup import run_command
         args, ok = logged_run_args(run.get("command", ""), {"cyclogram": files["cyclogram"], "out": str(out),
@@ -216,7 +218,8 @@ def replay_wall(log: LogData, files: dict) -> tuple[dict[str, ChannelData], dict
         for k in range(n):
             values[k] = stand.read(0.0, period[k] * dt).table.values
             stand.write(0.0, dt, dict(zip(cmd_names, cmd_vals[k].tolist())))
-    rep = {"/measurements": ChannelData("/measurements", names, dict(meas.units), meas.t[:n].copy(), values)}
+    rep = {"/measurements": ChannelData("/measurements", names, dict(meas.units), meas.t[:n].copy(),
+                                        meas.as_stored(values), meas.precision)}
     per: dict[str, dict] = {}
     with contextlib.suppress(ConfigError, OSError):
         from drivers.can_codec import CanCodec

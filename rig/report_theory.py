@@ -95,9 +95,11 @@ def rerun_stand_models(log: LogData) -> TheoryRun | None:
             out = out[:a + k]
             break
     t = cmd_ch.t[0] + dt * np.arange(1, len(out) + 1) - dt
-    full = {m: out[:, COL[c]] for m, c, _s in COMPARED}
-    simp = {m: out[:, COL[s]] for m, _c, s in COMPARED if s is not None}
-    energy = {name: out[:, COL[name]] for name, _u, topic in COLUMNS if topic == "/model/energy"}
+    # rounded as the log stores its measurements (float32 by default), so that a --fast log compares bit for bit
+    full = {m: meas.as_stored(out[:, COL[c]]) for m, c, _s in COMPARED}
+    simp = {m: meas.as_stored(out[:, COL[s]]) for m, _c, s in COMPARED if s is not None}
+    stored = log.channels.get("/model/energy", meas)
+    energy = {name: stored.as_stored(out[:, COL[name]]) for name, _u, topic in COLUMNS if topic == "/model/energy"}
     return TheoryRun(t, full, simp, energy, path)
 
 

@@ -139,7 +139,7 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
                   overrun: OverrunPolicy | None = None, cpu: int | None = None,
                   fifo_priority: int = 0, rt_helpers: tuple[int, ...] = (), coupling=None,
                   stand_config=None, safe_wait_max_s: float = SAFE_WAIT_MAX_S,
-                  stop_at_s: float | None = None) -> RunResult:
+                  stop_at_s: float | None = None, log_precision: str | None = None) -> RunResult:
     """Run ``cyc`` on a configured (INACTIVE) ``stand``; the log goes to ``out`` (None: no log, for the
     fault campaign's cases, whose results are the supervisor's transitions).
 
@@ -185,10 +185,11 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
     md["run"] = {**md["run"], "clock": clock, "dt_s": repr(dt), "cyclogram": cyc.name,
                  "overrun_policy": f"{pol.mode}, abort after {pol.max_consecutive or 'never'}",
                  "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                 "command": " ".join(sys.argv)}
+                 "command": " ".join(sys.argv), "log_precision": log_precision or "default"}
     if coupling is not None:
         md["bus_in_the_loop"] = coupling.metadata()
-    log = LogProcess(out, specs, width, md, live=live).start() if out is not None else _NoLog()
+    log = (LogProcess(out, specs, width, md, live=live, precision=log_precision).start() if out is not None
+           else _NoLog())
     commands = {name: 0.0 for name in cmds}
     commands.update({"a7v/displacement_setpoint": 1.0})
     commands.update(cyc.initial)

@@ -154,7 +154,8 @@ C_WORK = len(COLUMNS) + 1
 
 
 def simulate(cyclogram_path: str | Path, out: str | Path, *, stand_config: str | Path | None = None,
-             dt: float = 1e-3, progress: Callable[[float, str], None] | None = None) -> SimResult:
+             dt: float = 1e-3, progress: Callable[[float, str], None] | None = None,
+             log_precision: str | None = None) -> SimResult:
     """Run a stand cyclogram on the model alone and write an MCAP log.
 
     Args:
@@ -187,9 +188,10 @@ def simulate(cyclogram_path: str | Path, out: str | Path, *, stand_config: str |
         "provenance": provenance({"stand_config": stand_path, "cyclogram": cyc.path}),
         "run": {"clock": clock.name, "dt_s": repr(dt), "cyclogram": cyc.name, "stand": cfg.stand,
                 "started_utc": started, "command": " ".join(sys.argv),
-                "compensator_setpoint_Pa": repr(model.compensator_setpoint_Pa)},
+                "compensator_setpoint_Pa": repr(model.compensator_setpoint_Pa),
+                "log_precision": log_precision or "default"},
     }
-    log = LogProcess(out, channel_specs(), ROW_WIDTH, metadata).start()   # starts while we compile
+    log = LogProcess(out, channel_specs(), ROW_WIDTH, metadata, precision=log_precision).start()   # starts while we compile
     model.warm_up()
     for name, value in cyc.initial.items():
         model.set_command(name, value)

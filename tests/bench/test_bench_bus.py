@@ -135,9 +135,9 @@ def test_bench_bus_in_the_loop_coupling_tick():
     cyc = load_cyclogram(ROOT / "config" / "cyclograms" / "bus_hil_charge_and_brake.yaml", A7V_ZM44_KES_SIGNALS)
     coupling = BusCoupling(load_bus_hil(cyc, load_stand(ROOT / "config" / "stands" / "a7v_zm44_kes.yaml")), 1e-3)
     step = next(s for s in cyc.steps if s.name == "regime_a")
-    coupling.step_start(step, 0.0)
     m = {"kes1/speed": 80.0, "em/speed": 163.0, "hst/pressure": 25e5, "a7v/displacement": 0.4}
     commands = {"em/enable": 1.0, "em/speed_setpoint": 0.0}
+    coupling.step_start(step, 0.0, commands)
     out = np.zeros(sum(len(s) for _t, s in coupling.channels))
     coupling.tick(0.0, m, commands, out)
     t_c = _time_per_call(lambda: coupling.tick(0.0, m, commands, out), 20000)

@@ -21,7 +21,9 @@ Its signals (:func:`synthetic_rows`), by kind:
 
 Every value is a full-precision float64 as the model or the DBC scaling
 produces it: a constant signal would compress unrealistically well, noise not
-at all. 32 of the 45 signals change at every tick; in a ``rig simulate`` log
+at all. The log is written as the run's logger writes it: with the storage
+precision of :func:`rig.log_process.default_precision` (commands float64,
+everything else float32) and a message per logger block. 32 of the 45 signals change at every tick; in a ``rig simulate`` log
 of stand_regimes_ab 16 change at more than 90 % of the ticks and 21 at more
 than half (its timing is zero on the stepped clock, a real-time run's is
 not): the synthetic log is the harder case. It is cached under
@@ -64,7 +66,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
 from mcap.records import Chunk
 
-from rig.log_process import CHUNK_S
+from rig.log_process import CHUNK_S, default_precision
 from rig.mcap_log import LogWriter, read_log
 from rig.simulate import channel_specs
 
@@ -135,7 +137,7 @@ def write_synthetic_log(path: Path, hours: float = HOURS, block_rows: int = BLOC
                                       "seed": str(SEED)})
         w.add_metadata("run", {"clock": "wall", "dt": str(DT), "synthetic": "True"})
         for ch in specs:
-            w.add_channel(ch.topic, list(ch.signals))
+            w.add_channel(ch.topic, list(ch.signals), precision=default_precision(ch.topic))
         step = 0
         for g0 in range(0, rows, gen):
             t, vals = synthetic_rows(g0, min(gen, rows - g0))
@@ -156,7 +158,7 @@ def _cache_key(hours: float) -> str:
     h = hashlib.sha256()
     for rel in ("rig/mcap_writer.py", "rig/mcap_schema.py"):
         h.update((ROOT / rel).read_bytes())
-    h.update(json.dumps([(ch.topic, ch.signals) for ch in channel_specs()]).encode())
+    h.update(json.dumps([(ch.topic, ch.signals, default_precision(ch.topic)) for ch in channel_specs()]).encode())
     h.update(f"{hours} {SEED} {GEN_VERSION} {BLOCK_ROWS} {CHUNK_S} {np.__version__} {zstandard.__version__} "
              f"{mcap.writer.__version__}".encode())
     return h.hexdigest()[:16]
@@ -229,7 +231,7 @@ def _writer_speed(tmp_path: Path) -> dict:
             t0 = time.perf_counter()
             with LogWriter(path, chunk_duration_s=CHUNK_S, **kw) as w:
                 for ch in specs:
-                    w.add_channel(ch.topic, list(ch.signals))
+                    w.add_channel(ch.topic, list(ch.signals), precision=default_precision(ch.topic))
                 for i in range(0, len(t), block):
                     for ch in specs:
                         w.write_block(ch.topic, t[i:i + block], vals[ch.topic][i:i + block])
@@ -265,7 +267,7 @@ def test_bench_log_size(hour_log, tmp_path):
     relog = tmp_path / "relogged.mcap"
     with LogWriter(relog, chunk_duration_s=CHUNK_S) as w:
         for ch in log.channels.values():
-            w.add_channel(ch.topic, [(s, ch.units[s]) for s in ch.signals])
+            w.add_channel(ch.topic, [(s, ch.units[s]) for s in ch.signals], precision=ch.precision)
         main = next(iter(log.channels.values()))
         for i in range(0, len(main), BLOCK_ROWS):
             for ch in log.channels.values():

@@ -89,11 +89,13 @@ def test_a_tiny_change_of_the_stand_config_is_the_same_within_tolerance(logs, ca
     assert code == 0, r
     assert "stand_config" in r["inputs_changed"]
     assert not r["bit_exact"] and r["mode"] == "tolerance" and r["same"]
-    assert r["first_difference"]["signal"] == "em/speed"           # not bit-exact, but within 0.1 %
+    # not bit-exact, but within 0.1 %: the friction's own work differs first (by 2e-7); the speeds' change
+    # (~1e-8 at first) hides below the float32 rounding of the stored measurements for a while
+    assert r["first_difference"]["signal"] == "energy/dissipated/friction"
     strict = logs / "strict.yaml"                                   # a tolerance file: no tolerance at all
     strict.write_text("rtol: 0\natol_fs: 0\nsignals:\n  'energy/*': {ignore: true}\nignore: [model/*]\n")
     code, r, _ = replay(capsys, logs / "changed.mcap", "--tolerance-file", strict)
-    assert code == 1 and r["first_divergence"]["signal"] == "em/speed", r
+    assert code == 1 and r["first_divergence"]["topic"] == "/measurements", r
     assert r["tolerance"]["rtol"] == 0 and r["tolerance"]["source"] == str(strict)
     assert 10 < r["signals_compared"] < 42 and not any(d["signal"].startswith("energy/") for d in r["diverged"])
 
@@ -149,7 +151,7 @@ def _as_wall_clock(src: Path, dst: Path, edit=None) -> None:
         for name, md in log.metadata.items():
             w.add_metadata(name, {**md, "clock": "wall"} if name == "run" else md)
         for topic, ch in log.channels.items():
-            w.add_channel(topic, [(s, ch.units.get(s, "")) for s in ch.signals])
+            w.add_channel(topic, [(s, ch.units.get(s, "")) for s in ch.signals], precision=ch.precision)
             values = ch.values.copy()
             if topic == "/timing":
                 values[:] = 0.0               # every tick on time (a stepped run's work times are not a wall clock's)

@@ -211,3 +211,26 @@ def test_a_killed_writer_leaves_a_readable_truncated_log(tmp_path):
     assert s["duration_s"] > 1.0 and s["phases"]
     run_rig("export", str(out), "--format", "csv", "--out", str(tmp_path / "csv"))
     assert (tmp_path / "csv" / "measurements.csv").exists()
+
+
+def test_log_precision_float64_stores_what_the_default_rounds(experiment, tmp_path):
+    """The default log stores commands exactly and everything else as float32; --log-precision float64 stores
+    all exactly, and rounding its values to float32 gives the default log bit for bit (the run is deterministic)."""
+    out, _s, log = experiment
+    exact = tmp_path / "exact.mcap"
+    run_rig("simulate", str(CYCLOGRAM), "--out", str(exact), "--quiet", "--log-precision", "float64")
+    full = read_log(exact)
+    assert full.metadata["run"]["log_precision"] == "float64" and log.metadata["run"]["log_precision"] == "default"
+    assert {ch.precision for ch in full.channels.values()} == {"float64"}
+    assert log.channels["/commands"].precision == "float64"
+    assert {ch.precision for topic, ch in log.channels.items() if topic != "/commands"} == {"float32"}
+    for topic, ch in log.channels.items():
+        ref = full.channels[topic]
+        np.testing.assert_array_equal(ch.t, ref.t)
+        if topic == "/timing":                     # the host's work times: not deterministic
+            continue
+        np.testing.assert_array_equal(ch.values, ch.as_stored(ref.values))
+    # what the rounding costs: at most 2^-24 of the value, e.g. < 0.3 Pa at 40 bar (the DBC's bit is 1000 Pa)
+    p32, p64 = log.channels["/measurements"]["hst/pressure"], full.channels["/measurements"]["hst/pressure"]
+    assert np.max(np.abs(p32 - p64) / np.maximum(np.abs(p64), 1e-30)) <= 2.0 ** -24
+    assert exact.stat().st_size > 1.4 * out.stat().st_size

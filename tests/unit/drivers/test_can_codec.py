@@ -240,3 +240,27 @@ def test_missing_or_empty_dbc_raises_config_error(tmp_path):
     empty.write_text('VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_:\n')
     with pytest.raises(ConfigError, match="no messages"):
         CanCodec(empty)
+
+
+def test_float32_logs_keep_every_dbc_value_exactly():
+    """A log stores measurements as float32 (rig.log_process.default_precision): for every DBC signal the
+    float32 spacing at its largest value is below half a bit of the signal, so the float64 value the
+    controller decoded is the float32 nearest to it and comes back exactly by rounding to the DBC grid."""
+    codec = CanCodec(DBC)
+    checked = 0
+    for canonical, _unit in codec.signals():
+        sig = codec.signal(canonical)
+        if sig.is_float or sig.resolution_si == 0.0:
+            continue
+        top = max(abs(sig.minimum_si), abs(sig.maximum_si))
+        spacing = float(np.spacing(np.float32(top)))
+        assert spacing < 0.5 * sig.resolution_si, (canonical, spacing, sig.resolution_si)
+        # the round trip itself, at the top of the range and a few grid points
+        k = np.arange(0, int(round((sig.maximum_si - sig.minimum_si) / sig.resolution_si)) + 1,
+                      max(1, int((sig.maximum_si - sig.minimum_si) / sig.resolution_si) // 997))
+        grid = sig.minimum_si + k * sig.resolution_si
+        stored = grid.astype(np.float32).astype(np.float64)
+        back = sig.minimum_si + np.round((stored - sig.minimum_si) / sig.resolution_si) * sig.resolution_si
+        np.testing.assert_array_equal(back, grid)
+        checked += 1
+    assert checked >= 10

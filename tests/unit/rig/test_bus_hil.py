@@ -67,7 +67,8 @@ def test_the_em_follows_the_models_ice_through_its_speed_command(run):
     cmd = log.channels["/commands"]["em/speed_setpoint"]
     coupled_ice = log.channels["/bus/coupled"]["ice/speed"]
     a = _rows(log, 1)
-    np.testing.assert_allclose(cmd[a], np.maximum(coupled_ice[a] * W_SYNC / (1400 * RPM), 1.0), rtol=1e-12)
+    # (the command is exact, the logged ICE speed a float32: one rounding of at most 2^-24, and the product's)
+    np.testing.assert_allclose(cmd[a], np.maximum(coupled_ice[a] * W_SYNC / (1400 * RPM), 1.0), rtol=1.3e-7)
     t = log.channels["/commands"].t
     idle = a & (t < 1.5)                                   # spin-up: the ICE idles at 600 rpm
     assert cmd[idle] == pytest.approx(600 * RPM * W_SYNC / (1400 * RPM), rel=1e-9)     # 71.83 rad/s
@@ -86,17 +87,18 @@ def test_the_stand_is_mapped_to_the_bus_by_the_energy_scale(run):
     log, _ = run
     meas, stand = log.channels["/bus/measured"], log.channels["/measurements"]
     a, b = _rows(log, 1), _rows(log, 2)
-    np.testing.assert_allclose(meas["kes/speed"][a], stand["kes1/speed"][a] * 8000 * RPM / W_KES1_REF, rtol=1e-12)
-    np.testing.assert_allclose(meas["vehicle/speed"][b], stand["kes1/speed"][b] * V_REF / W_KES1_REF, rtol=1e-12)
+    # both sides stored as float32: two roundings of at most 2^-24 each
+    np.testing.assert_allclose(meas["kes/speed"][a], stand["kes1/speed"][a] * 8000 * RPM / W_KES1_REF, rtol=1.3e-7)
+    np.testing.assert_allclose(meas["vehicle/speed"][b], stand["kes1/speed"][b] * V_REF / W_KES1_REF, rtol=1.3e-7)
     p_s = float(log.metadata["bus_in_the_loop"]["stand_pressure_Pa"])    # the compensator's setting
     assert p_s == pytest.approx(25e5, rel=1e-3)                              # "just around 25 bar"
-    np.testing.assert_allclose(meas["hst/dp"][a | b], stand["hst/pressure"][a | b] * 350e5 / p_s, rtol=1e-12)
+    np.testing.assert_allclose(meas["hst/dp"][a | b], stand["hst/pressure"][a | b] * 350e5 / p_s, rtol=1.3e-7)
     # regime B: the bus KES starts at 2000 rpm and gains the EM shaft's energy gain / energy scale
     w_em = stand["em/speed"][b]
     gain = 0.5 * 0.145 * (w_em ** 2 - w_em[0] ** 2)
     es_b = 1.205 * W_KES1_REF ** 2 / (15150 * V_REF ** 2)
     expect = np.sqrt(np.maximum((2000 * RPM) ** 2 + 2 * gain / (es_b * 10.11), 0.0))
-    np.testing.assert_allclose(meas["kes/speed"][b], expect, rtol=1e-9)
+    np.testing.assert_allclose(meas["kes/speed"][b], expect, rtol=2.5e-7)   # from float32 speeds: ~2 roundings
 
 
 def test_regime_b_decelerates_the_bus_as_the_zm44_torque_on_kes1_says(run):
