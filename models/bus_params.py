@@ -110,6 +110,37 @@ class KESParams(_Strict):
     loss_torque_constant_Nm: float = _f(0.0, 100.0, "a of M_loss = a + b w + c w^2", "N m", gt=False)
     loss_torque_viscous_Nms: float = _f(0.0, 1.0, "b", "N m s", gt=False)
     loss_torque_windage_Nms2: float = _f(0.0, 1e-2, "c", "N m s^2", gt=False)
+    #: a measured loss map (``rig characterise kes --out``): its three loss coefficients (and
+    #: ``inertia_kgm2`` if it has one) replace the ones above; the path is relative to the
+    #: vehicle file.  After :func:`load_bus_config` it holds the resolved absolute path.
+    losses_file: str | None = Field(default=None, min_length=1, description=(
+        "KES loss parameter file (rig characterise kes --out), relative to the vehicle file"))
+
+
+# the fields a losses file may set, with the ranges of KESParams
+_LOSS_KEYS = ("loss_torque_constant_Nm", "loss_torque_viscous_Nms", "loss_torque_windage_Nms2")
+
+
+class KESLossValues(_Strict):
+    """The ``kes:`` mapping of a KES loss parameter file (same keys and ranges as :class:`KESParams`)."""
+
+    loss_torque_constant_Nm: float = KESParams.model_fields["loss_torque_constant_Nm"]
+    loss_torque_viscous_Nms: float = KESParams.model_fields["loss_torque_viscous_Nms"]
+    loss_torque_windage_Nms2: float = KESParams.model_fields["loss_torque_windage_Nms2"]
+    inertia_kgm2: float | None = Field(default=None, gt=0.01, le=1000.0, description="J_KES (fitted)",
+                                       json_schema_extra={"unit": "kg m^2"})
+
+
+class KESLossesFile(_Strict):
+    """A KES loss parameter file, as written by ``rig.characterise_kes.write_kes_parameters``.
+
+    ``kes:`` is checked like the vehicle file; ``fit:`` is the free-form provenance of the
+    fit (sources and their sha256, residuals, standard errors, the pressure law).
+    """
+
+    description: str = ""
+    kes: KESLossValues
+    fit: dict = Field(default_factory=dict, description="provenance of the fit (free form)")
 
 
 class ICEParams(_Strict):
@@ -242,7 +273,41 @@ def to_vector(cfg: BusConfig) -> np.ndarray:
 
 
 def load_bus_config(path) -> BusConfig:
-    """Read and validate a bus YAML file (errors name file, line and field; see rig/config_loader)."""
-    from rig.config_loader import load_model
+    """Read and validate a bus YAML file (errors name file, line and field; see rig/config_loader).
 
-    return load_model(path, BusConfig)
+    With ``kes.losses_file`` the loss coefficients (and the inertia, if the file has one) come
+    from that file (:class:`KESLossesFile`, checked with the same ranges; its errors name the
+    losses file, line and field), and ``kes.losses_file`` holds the resolved absolute path.
+    """
+    from pathlib import Path
+
+    import pydantic
+
+    from rig.config_loader import error_from_validation, load_model, load_yaml
+    from rig.errors import ConfigError
+
+    data, lines = load_yaml(path)
+    try:
+        cfg = BusConfig.model_validate(data)
+    except pydantic.ValidationError as exc:
+        raise error_from_validation(exc, data, lines, path, BusConfig) from None
+    if cfg.kes.losses_file is None:
+        return cfg
+    where = ("kes", "losses_file")
+    line = lines.line(where)
+    lpath = Path(cfg.kes.losses_file).expanduser()
+    if not lpath.is_absolute():
+        lpath = Path(path).resolve().parent / lpath
+    if not lpath.is_file():
+        raise ConfigError(str(path), line, "kes.losses_file", f"KES losses file not found: {lpath}")
+    try:
+        losses = load_model(lpath, KESLossesFile)
+    except ConfigError as exc:
+        ref = f"(the KES losses file of {path}:{line}: kes.losses_file)"
+        raise ConfigError(exc.path, exc.line, exc.field, exc.message,
+                          "\n".join(filter(None, [exc.hint, ref]))) from None
+    update = {k: getattr(losses.kes, k) for k in _LOSS_KEYS}
+    if losses.kes.inertia_kgm2 is not None:
+        update["inertia_kgm2"] = losses.kes.inertia_kgm2
+    update["losses_file"] = str(lpath.resolve())
+    return cfg.model_copy(update={"kes": cfg.kes.model_copy(update=update)})

@@ -290,6 +290,8 @@ def simulate_bus(path: str | Path, out_mcap: str | Path, *,
     files = {"vehicle_config": sc.vehicle_path, "scenario": sc.path}
     if sc.drive_cycle_path is not None:
         files["drive_cycle"] = sc.drive_cycle_path
+    if model.cfg.kes.losses_file is not None:     # a measured KES loss map (kes.losses_file)
+        files["kes_losses"] = Path(model.cfg.kes.losses_file)
     metadata = {
         "provenance": provenance(files),
         "run": {"clock": clock.name, "dt_s": repr(sc.dt_s), "scenario": sc.name, "kind": "bus",

@@ -283,6 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", required=True, help="PNG file to write")
     pl.set_defaults(func=_cmd_plot)
 
+    from rig.characterise_kes import add_characterise_parser
+    add_characterise_parser(sub)
     from rig.compare import add_compare_parser
     from rig.replay import add_replay_parser
     from rig.fault_campaign import add_faults_parser

@@ -78,6 +78,8 @@ def run_command(args) -> RunResult:
         hil = load_bus_hil(cyc, cfg)          # a bad section: exit 2 before anything starts
         coupling = BusCoupling(hil, 1e-3)
         files["vehicle_config"] = hil.vehicle_path
+        if hil.bus.kes.losses_file is not None:   # a measured KES loss map (kes.losses_file)
+            files["kes_losses"] = Path(hil.bus.kes.losses_file)
     specs: list[str] = []
     if args.faults or args.fault:
         from sim_hw.faults import load_fault_file, parse_fault_spec

@@ -685,3 +685,11 @@ def test_float32_channels_batches_and_one_row_per_message(tmp_path):
             assert json.loads(summary.channels[by_topic["/m"]].metadata["max_rows_per_message"]) == per
     with pytest.raises(ValueError, match="precision"):
         LogWriter(tmp_path / "bad.mcap").add_channel("/x", [("x", "-")], precision="float16")
+
+
+def test_metadata_with_a_lone_surrogate_is_written_escaped(tmp_path):
+    """A file name decoded with surrogateescape (bytes that are not UTF-8) must not stop the log."""
+    path = tmp_path / "meta.mcap"
+    with LogWriter(path) as log:
+        log.add_metadata("provenance", {"cyclogram": "/data/r\udcfcn.yaml", "ok": "plain"})
+    assert read_log(path).metadata["provenance"] == {"cyclogram": "/data/r\\udcfcn.yaml", "ok": "plain"}
