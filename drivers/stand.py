@@ -20,7 +20,10 @@ supervisor in a trip): :meth:`Stand.claim` fails when a second owner claims a
 command, at configuration time, not mid-run.
 
 The safe state of the A7V/ZM44 + KES stand: displacement to minimum, relief
-valve open (vented), EM disabled, heartbeat stopped.
+valve open (vented), EM disabled, heartbeat stopped (:data:`SAFE_COMMANDS`);
+a stand of another kind sets :attr:`Stand.safe_commands`, and
+:meth:`Stand.hold_safe` applies safe-state commands that change during the
+safe stop (the KES stand's brake torque within its rated power).
 """
 from __future__ import annotations
 
@@ -70,6 +73,9 @@ class Stand(ABC):
     Args:
         signals: the stand's signal table (measured and command signals).
     """
+
+    #: the commands of this stand's safe state (SI); a stand of another kind overrides it
+    safe_commands: Mapping[str, float] = SAFE_COMMANDS
 
     def __init__(self, signals: tuple[SignalSpec, ...]):
         self.state = Lifecycle.UNCONFIGURED
@@ -144,7 +150,17 @@ class Stand(ABC):
     def safe_state(self) -> None:
         """Apply the safe state now (any state but UNCONFIGURED)."""
         if self.state is not Lifecycle.UNCONFIGURED:
-            self._safe_state(SAFE_COMMANDS)
+            self._safe_state(self.safe_commands)
+
+    def hold_safe(self, commands: Mapping[str, float]) -> None:
+        """During a safe stop (INACTIVE): apply safe-state commands that change as the stand slows down,
+        e.g. a brake torque kept within the brake's rated power. Only names of :attr:`safe_commands`."""
+        if self.state is Lifecycle.UNCONFIGURED:
+            raise DriverError("hold_safe() before configure()")
+        unknown = set(commands) - set(self.safe_commands)
+        if unknown:
+            raise DriverError(f"not safe-state commands of this stand: {sorted(unknown)}")
+        self._safe_state(commands)
 
     def _require(self, state: Lifecycle, what: str) -> None:
         if self.state is not state:

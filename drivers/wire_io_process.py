@@ -67,7 +67,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from multiprocessing import shared_memory
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -117,6 +117,8 @@ class _Spec:
     mb_commands: list[str]
     parent_pid: int
     cpus: tuple[int, ...] | None = None
+    #: the signal table the DBC maps to (None: the A7V stand's, with its CAN and Modbus contract checks)
+    signal_specs: tuple[Any, ...] | None = None
 
 
 @dataclass
@@ -183,11 +185,14 @@ class ProcessIO:
         can_signals: Order of the CAN table.
         mb_commands: Modbus commands the loop may write (the mailbox).
         start_timeout_s: Longest wait for the child to import and open the bus [s].
+        signal_specs: The signal table the DBC maps to (a stand other than the A7V stand, e.g.
+            ``KES_STAND_SIGNALS``); ``None``: the A7V stand's.  The parent checked the contract.
     """
 
     def __init__(self, codec_path: str, register_map: RegisterMap, *, can_interface: str,
                  can_channel: str | None, can_kwargs: dict[str, Any], frames: dict[str, list[str]],
-                 can_signals: list[str], mb_commands: list[str], start_timeout_s: float = 20.0) -> None:
+                 can_signals: list[str], mb_commands: list[str], start_timeout_s: float = 20.0,
+                 signal_specs: Iterable[Any] | None = None) -> None:
         source = getattr(register_map, "_source", None)
         if source is None:
             raise ValueError("ProcessIO needs a register map loaded from a file (load_register_map)")
@@ -210,7 +215,8 @@ class ProcessIO:
         self._spec = _Spec(self._shm.name, str(codec_path), str(source),
                            register_map.transport.model_dump(), can_interface, can_channel, dict(can_kwargs),
                            {k: list(v) for k, v in frames.items()}, list(can_signals), self.mb_signals,
-                           self._mb_commands, os.getpid())
+                           self._mb_commands, os.getpid(),
+                           signal_specs=None if signal_specs is None else tuple(signal_specs))
         self.start_timeout_s = float(start_timeout_s)
         self._proc: mp.process.BaseProcess | None = None
         self._last_v = np.full(nc, math.nan)
@@ -399,8 +405,12 @@ def _child(spec: _Spec) -> None:
 
         if spec.cpus:
             os.sched_setaffinity(0, set(spec.cpus))
-        codec = CanCodec(spec.dbc_path)
-        rmap = load_register_map(spec.map_path).with_transport(**spec.transport)
+        if spec.signal_specs is None:
+            codec = CanCodec(spec.dbc_path)
+            rmap = load_register_map(spec.map_path).with_transport(**spec.transport)
+        else:                              # another stand: its contract was checked by the parent
+            codec = CanCodec(spec.dbc_path, spec.signal_specs, required={})
+            rmap = load_register_map(spec.map_path, required=()).with_transport(**spec.transport)
         intake = FrameIntake(codec, spec.frames, spec.can_signals)
         filters = None if spec.can_interface in UNFILTERED_INTERFACES else intake.can_filters()
         bus = can.Bus(interface=spec.can_interface, channel=spec.can_channel,

@@ -90,6 +90,17 @@ What it guarantees:
 ``rig/heartbeat`` is a command of the signal table, but the driver owns the
 count: a value written for it is ignored.
 
+**Which stand.**  The stand config's ``stand:`` key picks a
+:class:`~drivers.stand_profile.StandProfile`: ``"kes"`` the KES flywheel
+stand (signal table ``KES_STAND_SIGNALS``; ``RIG_Command`` carries
+``drive/torque_setpoint`` and ``brake/torque_setpoint``; Modbus writes
+``drive/enable`` and ``vacuum/pressure_setpoint``; safe state
+:data:`~drivers.kes_stand_profile.KES_SAFE_COMMANDS`: drive off, torque 0,
+brake released, vacuum at its nominal pressure, and :meth:`hold_safe` sends a
+brake torque in ``RIG_Command`` during the safe stop), anything else the A7V
+stand described above.  The codec must be built for the same table
+(:func:`drivers.kes_stand_profile.kes_codec`).
+
 Not done here: limits, persistence, graded reactions (rig's safety
 supervisor); CAN bus error states (python-can backends report them as
 exceptions, which trip).
@@ -108,18 +119,18 @@ import numpy as np
 from drivers.can_codec import CanCodec
 from drivers.modbus_map import RegisterMap
 from drivers.wire_io import FrameIntake, ThreadIO, WireIO
-from drivers.signals import A7V_ZM44_KES_SIGNALS, SignalSpec, SignalTable
-from drivers.stand import SAFE_COMMANDS, Lifecycle, Measurements, Stand
+from drivers.signals import SignalSpec, SignalTable
+from drivers.stand import Lifecycle, Measurements, Stand
 from models.stand_params import StandConfig
-from rig.errors import DriverError
+from rig.errors import ConfigError, DriverError
 
 __all__ = ["WireStand", "CAN_COMMANDS", "MODBUS_COMMANDS", "PROCESS_IO_INTERFACES"]
 
 log = logging.getLogger(__name__)
 
-#: commands carried by RIG_Command (CAN, every tick)
+#: commands carried by RIG_Command (CAN, every tick) on the A7V stand (drivers.stand_profile.A7V_PROFILE)
 CAN_COMMANDS = ("a7v/displacement_setpoint", "valve/relief_active", "valve/relief_setpoint")
-#: commands written over Modbus when they change
+#: commands written over Modbus when they change on the A7V stand
 MODBUS_COMMANDS = ("em/enable", "em/speed_setpoint", "valve/px10_reverse", "valve/px06")
 #: STAND_State values that mean "latched, needs an operator reset"
 _LATCHED_STATES = {3: "SafeStop", 4: "Fault"}
@@ -137,10 +148,12 @@ def _send_only_kwargs(interface: str) -> dict[str, Any]:
 
 
 class WireStand(Stand):
-    """The A7V/ZM44 + KES stand over CAN and Modbus (see the module docstring for the guarantees).
+    """A stand over CAN and Modbus (see the module docstring for the guarantees).
 
     Args:
-        cfg: Validated stand configuration (:func:`rig.simulate.load_stand`).
+        cfg: Validated stand configuration (:func:`rig.simulate.load_stand`, or
+            :func:`models.kes_stand_params.load_kes_stand_config` for the KES stand); its
+            ``stand:`` key picks the profile (:func:`drivers.stand_profile.profile_for`).
         codec: The DBC codec (config/can/*.dbc).
         register_map: The Modbus register map; its transport gives host, port and timeouts.
         can_interface: python-can interface name (``rig_unix``, ``socketcan``, ``pcan`` ...).
@@ -163,8 +176,21 @@ class WireStand(Stand):
                  send_timeout_s: float = 0.001, require: Iterable[str] = ("can", "modbus"),
                  can_kwargs: Mapping[str, Any] | None = None, io: str = "auto",
                  io_start_timeout_s: float = 20.0) -> None:
+        from drivers.stand_profile import profile_for
+
         self.cfg = cfg
+        self.profile = profile = profile_for(getattr(cfg, "stand", None))
+        self.safe_commands = profile.safe_commands
         self.codec = codec
+        try:
+            carried = set(codec.frame_signals(profile.command_frame))
+        except ValueError:
+            carried = set()
+        if carried != set(profile.can_commands):
+            raise ConfigError(codec.path, None, profile.command_frame,
+                              f"the {profile.name} stand's {profile.command_frame} carries "
+                              f"{', '.join(profile.can_commands)}; this DBC's carries {', '.join(sorted(carried)) or 'nothing'}",
+                              "use the DBC of the stand the stand config names")
         changes = {k: v for k, v in (("host", modbus_host), ("port", modbus_port)) if v is not None}
         self.map = register_map.with_transport(**changes) if changes else register_map
         self.can_interface = can_interface
@@ -183,7 +209,7 @@ class WireStand(Stand):
                              f"({', '.join(PROCESS_IO_INTERFACES)}), not {can_interface!r}")
         self.io_mode = ("process" if can_interface in PROCESS_IO_INTERFACES else "thread") if io == "auto" else io
         self.io_start_timeout_s = float(io_start_timeout_s)
-        known = {s.name: s for s in A7V_ZM44_KES_SIGNALS}
+        known = {s.name: s for s in profile.signals}
         # CAN: every signal of the cyclic STAND frames
         self._can_frames = {f: codec.frame_signals(f) for f in codec.frames_from("STAND") if codec.cycle_time_s(f)}
         period = {s: codec.cycle_time_s(f) for f, sigs in self._can_frames.items() for s in sigs}
@@ -191,13 +217,13 @@ class WireStand(Stand):
         # Modbus: read-only registers are measurements, rw ones are commands (read back)
         mb = self.map.signals
         self.modbus_measured = [n for n, s in mb.items() if not s.writable and n not in period]
-        self._mb_commands = [n for n in MODBUS_COMMANDS if n in mb and mb[n].writable]
+        self._mb_commands = [n for n in profile.modbus_commands if n in mb and mb[n].writable]
         period.update({n: mb[n].poll_period_s for n in self.modbus_measured})
         wire = set(self.can_measured) | set(self.modbus_measured)
-        specs = [s for s in A7V_ZM44_KES_SIGNALS if s.kind == "measured" and s.name in wire]
+        specs = [s for s in profile.signals if s.kind == "measured" and s.name in wire]
         specs += [known.get(n) or mb[n].spec() for n in self.can_measured + self.modbus_measured
                   if n not in {s.name for s in specs}]
-        commands = [s for s in A7V_ZM44_KES_SIGNALS if s.kind == "command"]
+        commands = [s for s in profile.signals if s.kind == "command"]
         super().__init__(tuple(specs) + tuple(commands))
         self.age_limits = {n: max(self.signal_age_limit_s, 3.0 * period[n]) for n in wire}
         # the measurement table the tick sees
@@ -215,11 +241,10 @@ class WireStand(Stand):
         self._n: Counter[str] = Counter()
         self._bus: can.BusABC | None = None
         self._io: WireIO | None = None
-        self._cmd = {"a7v/displacement_setpoint": SAFE_COMMANDS["a7v/displacement_setpoint"],
-                     "valve/relief_active": 0.0, "valve/relief_setpoint": 0.0}
+        self._cmd = dict(profile.can_commands)
         self._mb_last: dict[str, float] = {}
         self._tx_counter: Counter[str] = Counter()
-        self._hb_period = codec.cycle_time_s("RIG_Heartbeat") or 0.01
+        self._hb_period = codec.cycle_time_s(profile.heartbeat_frame) or 0.01
         self._hb_on = False
         self._hb_next: float | None = None
         self._hb_count = 0
@@ -242,7 +267,8 @@ class WireStand(Stand):
                 self._io = ProcessIO(str(self.codec.path), self.map, can_interface=self.can_interface,
                                      can_channel=self.can_channel, can_kwargs=self.can_kwargs,
                                      frames=self._can_frames, can_signals=self.can_measured,
-                                     mb_commands=self._mb_commands, start_timeout_s=self.io_start_timeout_s)
+                                     mb_commands=self._mb_commands, start_timeout_s=self.io_start_timeout_s,
+                                     signal_specs=None if self.profile.name == "a7v_zm44_kes" else self.profile.signals)
             else:
                 self._io = ThreadIO(FrameIntake(self.codec, self._can_frames, self.can_measured), self._bus,
                                     self.map)
@@ -370,10 +396,10 @@ class WireStand(Stand):
                 elif name in self._mb_commands and self._mb_last.get(name) != float(value):
                     self._io.mb_write(name, float(value))
                     self._mb_last[name] = float(value)
-            self._send("RIG_Command", self._cmd)
+            self._send(self.profile.command_frame, self._cmd)
             if self._hb_on and (self._hb_next is None or t >= self._hb_next - 1e-9):
                 self._hb_count = (self._hb_count + 1) % 256
-                self._send("RIG_Heartbeat", {"rig/heartbeat": float(self._hb_count)})
+                self._send(self.profile.heartbeat_frame, {"rig/heartbeat": float(self._hb_count)})
                 self._n["heartbeats_sent"] += 1
                 nxt = t + self._hb_period if self._hb_next is None else self._hb_next + self._hb_period
                 self._hb_next = nxt if nxt > t else t + self._hb_period   # after a stall: no burst
@@ -388,12 +414,15 @@ class WireStand(Stand):
 
     def _safe_state(self, commands: Mapping[str, float]) -> None:
         self._hb_on = False
-        self._cmd["a7v/displacement_setpoint"] = commands.get("a7v/displacement_setpoint", 0.2)
-        self._cmd["valve/relief_active"] = commands.get("valve/relief_active", 0.0)
+        for name, default in self.profile.safe_can_defaults.items():
+            self._cmd[name] = float(commands.get(name, default))
+        for name, value in commands.items():
+            if name in self._cmd:
+                self._cmd[name] = float(value)
         errors = []
         if self._bus is not None:
             try:
-                self._send("RIG_Command", self._cmd)
+                self._send(self.profile.command_frame, self._cmd)
             except Exception as exc:  # noqa: BLE001 - the Modbus part must still happen
                 self._n["send_errors"] += 1
                 errors.append(f"CAN: {exc}")
@@ -402,8 +431,8 @@ class WireStand(Stand):
             errors.append(f"Modbus: not delivered, the receive side failed ({io_error}); the heartbeat "
                           f"stopped, so the stand's watchdog makes it safe")
         elif self._io is not None:
-            for name in ("em/enable", "em/speed_setpoint"):
-                if name in self._mb_commands and name in commands:
+            for name in self._mb_commands:
+                if name in commands:
                     try:
                         self._io.mb_write(name, commands[name])
                         self._mb_last[name] = commands[name]
@@ -417,7 +446,7 @@ class WireStand(Stand):
         self._n["trips"] += 1
         log.error("stand trip: %s", why)
         try:
-            self._safe_state(SAFE_COMMANDS)
+            self._safe_state(self.safe_commands)
         finally:
             if self.state is Lifecycle.ACTIVE:
                 self.state = Lifecycle.INACTIVE

@@ -30,6 +30,11 @@ Forced overpressure and overspeed are forced sensor readings too (the
 physics is untouched), so the stand's own supervision and the controller's
 see the same numbers.
 
+Another stand's emulator subclasses :class:`FaultSwitches` with its own
+tables (class attributes ``SENSORS``, ``FLAGS``, ``VALUE_FAULTS``,
+``FAULT_IDS``, ``FAULT_TARGETS``, ``FORCED``, ``EXAMPLES``; see
+sim_hw/kes_faults.py); the defaults are the A7V stand's, described above.
+
 The object is shared between the emulator's receive thread (which switches
 faults) and its loop (which applies them); every method takes a lock.
 :attr:`FaultSwitches.version` increases on every change so the loop can
@@ -69,80 +74,114 @@ _MODBUS_EXCEPTIONS = (1, 2, 3, 4, 5, 6, 8, 10, 11)
 _MAX_LATENCY_S = 5.0
 
 
-def _bad(spec: str, why: str) -> ConfigError:
-    return ConfigError("<args>", None, "--fault", f"{spec!r}: {why}", f"valid faults: {_EXAMPLES}")
+def _bad(spec: str, why: str, examples: str = _EXAMPLES) -> ConfigError:
+    return ConfigError("<args>", None, "--fault", f"{spec!r}: {why}", f"valid faults: {examples}")
 
 
-def _number(spec: str, text: str, what: str) -> float:
+def _number(spec: str, text: str, what: str, examples: str = _EXAMPLES) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise _bad(spec, f"{what} must be a number, got {text!r}") from None
+        raise _bad(spec, f"{what} must be a number, got {text!r}", examples) from None
     if not math.isfinite(v):
-        raise _bad(spec, f"{what} must be finite, got {text!r}")
+        raise _bad(spec, f"{what} must be finite, got {text!r}", examples)
     return v
 
 
-def _sensor(spec: str, name: str) -> str:
-    if name not in SENSORS:
-        raise _bad(spec, f"unknown sensor {name!r}; sensors: {', '.join(SENSORS)}")
+def _sensor(spec: str, name: str, sensors: tuple[str, ...] = SENSORS, examples: str = _EXAMPLES) -> str:
+    if name not in sensors:
+        raise _bad(spec, f"unknown sensor {name!r}; sensors: {', '.join(sensors)}", examples)
     return name
 
 
-def parse_fault_spec(spec: str) -> tuple[str, str | None, float]:
+def parse_fault_spec(spec: str, *, sensors: tuple[str, ...] | None = None, flags: tuple[str, ...] | None = None,
+                     values: Mapping[str, tuple[float, float]] | None = None,
+                     examples: str | None = None) -> tuple[str, str | None, float]:
     """Parse one fault spec into ``(kind, sensor or None, value)``.
+
+    Args:
+        spec: The text, e.g. ``"bias=hst/pressure:2e5"``.
+        sensors: Sensors a sensor fault may name (default the A7V stand's, :data:`SENSORS`).
+        flags: Faults without a value (default the A7V stand's).
+        values: Further faults of the form ``kind=number``, with their ``(lowest, highest)`` value.
+        examples: The list of valid faults shown in errors.
 
     Raises:
         ConfigError: Unknown fault, missing or malformed argument, value out
             of range (``--fault`` named as the field).
     """
+    if sensors is not None or flags is not None or values or examples is not None:
+        return _parse(spec, SENSORS if sensors is None else tuple(sensors), _FLAGS if flags is None else tuple(flags),
+                      dict(values or {}), _EXAMPLES if examples is None else examples)
+    return _parse(spec, SENSORS, _FLAGS, {}, _EXAMPLES)
+
+
+def _parse(spec: str, sensors: tuple[str, ...], flags: tuple[str, ...], values: Mapping[str, tuple[float, float]],
+           examples: str) -> tuple[str, str | None, float]:
+    def bad(why: str) -> ConfigError:
+        return _bad(spec, why, examples)
+
     text = spec.strip()
     kind, eq, arg = text.partition("=")
     kind = kind.strip()
     arg = arg.strip()
-    if kind in _FLAGS:
+    if kind in flags:
         if eq:
-            raise _bad(spec, f"{kind} takes no value")
+            raise bad(f"{kind} takes no value")
         return kind, None, 1.0
     if not eq or not arg:
         if kind in ("can_drop", "freeze", "bias", "latency", "modbus_exception"):
-            raise _bad(spec, f"{kind} needs a value, e.g. {_example(kind)}")
-        raise _bad(spec, f"unknown fault {kind!r}")
+            raise bad(f"{kind} needs a value, e.g. {_example(kind, sensors)}")
+        if kind in values:
+            raise bad(f"{kind} needs a value within {values[kind][0]:g}..{values[kind][1]:g}, "
+                      f"e.g. {kind}={values[kind][1]:g}")
+        raise bad(f"unknown fault {kind!r}")
+    if kind in values:
+        lo, hi = values[kind]
+        v = _number(spec, arg, f"the {kind} value", examples)
+        if not lo <= v <= hi:
+            raise bad(f"the {kind} value must be within {lo:g}..{hi:g}, got {v:g}")
+        return kind, None, v
     if kind == "can_drop":
-        v = _number(spec, arg, "the drop fraction")
+        v = _number(spec, arg, "the drop fraction", examples)
         if not 0.0 <= v <= 1.0:
-            raise _bad(spec, f"the drop fraction must be within 0..1, got {v:g}")
+            raise bad(f"the drop fraction must be within 0..1, got {v:g}")
         return kind, None, v
     if kind == "modbus_exception":
-        v = _number(spec, arg, "the exception code")
+        v = _number(spec, arg, "the exception code", examples)
         if v != int(v) or int(v) not in _MODBUS_EXCEPTIONS:
-            raise _bad(spec, f"exception code must be one of {_MODBUS_EXCEPTIONS}, got {arg}")
+            raise bad(f"exception code must be one of {_MODBUS_EXCEPTIONS}, got {arg}")
         return kind, None, float(int(v))
     if kind == "freeze":
-        return kind, _sensor(spec, arg), 1.0
+        return kind, _sensor(spec, arg, sensors, examples), 1.0
     if kind in ("bias", "latency"):
         name, colon, value = arg.partition(":")
         if not colon:
-            raise _bad(spec, f"{kind} needs SENSOR:VALUE, e.g. {_example(kind)}")
-        sensor = _sensor(spec, name.strip())
-        v = _number(spec, value.strip(), f"the {kind}")
+            raise bad(f"{kind} needs SENSOR:VALUE, e.g. {_example(kind, sensors)}")
+        sensor = _sensor(spec, name.strip(), sensors, examples)
+        v = _number(spec, value.strip(), f"the {kind}", examples)
         if kind == "latency" and not 0.0 <= v <= _MAX_LATENCY_S:
-            raise _bad(spec, f"the latency must be within 0..{_MAX_LATENCY_S:g} s, got {v:g}")
+            raise bad(f"the latency must be within 0..{_MAX_LATENCY_S:g} s, got {v:g}")
         return kind, sensor, v
-    raise _bad(spec, f"unknown fault {kind!r}")
+    raise bad(f"unknown fault {kind!r}")
 
 
-def _example(kind: str) -> str:
+def _example(kind: str, sensors: tuple[str, ...] = SENSORS) -> str:
+    if sensors is not SENSORS:
+        return {"can_drop": "can_drop=0.1", "freeze": f"freeze={sensors[0]}", "bias": f"bias={sensors[0]}:1",
+                "latency": f"latency={sensors[0]}:0.02", "modbus_exception": "modbus_exception=4"}[kind]
     return {"can_drop": "can_drop=0.1", "freeze": "freeze=hst/pressure", "bias": "bias=hst/pressure:2e5",
             "latency": "latency=em/speed:0.02", "modbus_exception": "modbus_exception=4"}[kind]
 
 
-def load_fault_file(path: str) -> list[str]:
+def load_fault_file(path: str, parse=None) -> list[str]:
     """Fault switches from a YAML file: ``faults: [can_drop=0.1, freeze=hst/pressure, ...]``.
 
-    Every entry is checked with :func:`parse_fault_spec`; a bad one is a
-    ConfigError naming the file, the entry's line and ``faults[i]``.
+    Every entry is checked with ``parse`` (default :func:`parse_fault_spec`; another
+    stand's: e.g. ``KesFaultSwitches.parse``); a bad one is a ConfigError naming the
+    file, the entry's line and ``faults[i]``.
     """
+    parse = parse_fault_spec if parse is None else parse
     from rig.config_loader import load_yaml
 
     data, lines = load_yaml(path)
@@ -160,7 +199,7 @@ def load_fault_file(path: str) -> list[str]:
                               f"a fault spec is a text such as 'freeze=hst/pressure', got {kind} {spec!r}",
                               f"valid faults: {_EXAMPLES}")
         try:
-            parse_fault_spec(str(spec))
+            parse(str(spec))
         except ConfigError as exc:
             raise ConfigError(str(path), lines.line(("faults", i)), f"faults[{i}]", exc.message, exc.hint) from None
     return [str(s) for s in specs]
@@ -177,6 +216,30 @@ class FaultSwitches:
         ConfigError: A spec does not parse.
     """
 
+    #: sensors a sensor fault may name
+    SENSORS: tuple[str, ...] = SENSORS
+    #: faults without a value (on/off)
+    FLAGS: tuple[str, ...] = _FLAGS
+    #: faults ``kind=number`` beyond the generic ones, with their (lowest, highest) value; see :meth:`value`
+    VALUE_FAULTS: Mapping[str, tuple[float, float]] = {}
+    #: TEST_FaultId and TEST_FaultTarget value tables of the DBC
+    FAULT_IDS: Mapping[int, str] = FAULT_IDS
+    FAULT_TARGETS: Mapping[int, str] = FAULT_TARGETS
+    #: forced readings: flag -> (the sensor it forces, which limit of :meth:`filter` scales it, the factor)
+    FORCED: Mapping[str, tuple[str, str, float]] = {
+        "overpressure": ("hst/pressure", "pressure_limit", FORCED_OVERPRESSURE_FACTOR),
+        "overspeed": ("em/speed", "speed_limit", FORCED_OVERSPEED_FACTOR)}
+    #: the valid faults, for error messages
+    EXAMPLES: str = _EXAMPLES
+
+    @classmethod
+    def parse(cls, spec: str) -> tuple[str, str | None, float]:
+        """:func:`parse_fault_spec` with this class's tables."""
+        if cls.SENSORS is SENSORS and cls.FLAGS is _FLAGS and not cls.VALUE_FAULTS:
+            return parse_fault_spec(spec)
+        return parse_fault_spec(spec, sensors=cls.SENSORS, flags=cls.FLAGS, values=cls.VALUE_FAULTS,
+                                examples=cls.EXAMPLES)
+
     def __init__(self, specs: Iterable[str] = (), *, seed: int | None = None) -> None:
         self._lock = threading.Lock()
         self._rng = random.Random(seed)
@@ -191,7 +254,10 @@ class FaultSwitches:
         self.overpressure = False
         self.overspeed = False
         self.estop = False
-        parsed = [parse_fault_spec(s) for s in specs]  # all or nothing
+        for flag in self.FLAGS:
+            setattr(self, flag, False)
+        self.values: dict[str, float] = {}
+        parsed = [self.parse(s) for s in specs]  # all or nothing
         for kind, target, value in parsed:
             self.set(kind, True, target, value)
 
@@ -211,10 +277,13 @@ class FaultSwitches:
             self.can_drop, self.modbus_exception = 0.0, 0
             self.freeze.clear(), self.bias.clear(), self.latency.clear(), self._history.clear()
             self.modbus_silence = self.overpressure = self.overspeed = self.estop = False
+            for flag in self.FLAGS:
+                setattr(self, flag, False)
+            self.values.clear()
         elif kind == "can_drop":
             self.can_drop = min(max(float(value), 0.0), 1.0) if on else 0.0
         elif kind in ("freeze", "bias", "latency"):
-            if target not in SENSORS:
+            if target not in self.SENSORS:
                 raise ValueError(f"{kind}: unknown sensor {target!r}")
             table = getattr(self, kind)
             if not on:
@@ -229,14 +298,20 @@ class FaultSwitches:
                 table[target] = float(value)
         elif kind == "modbus_exception":
             self.modbus_exception = int(value) if on else 0
-        elif kind in _FLAGS:
+        elif kind in self.FLAGS:
             setattr(self, kind, bool(on))
+        elif kind in self.VALUE_FAULTS:
+            lo, hi = self.VALUE_FAULTS[kind]
+            if on:
+                self.values[kind] = min(max(float(value), lo), hi)
+            else:
+                self.values.pop(kind, None)
         else:
             raise ValueError(f"unknown fault {kind!r}")
 
     def apply_spec(self, spec: str) -> None:
         """Switch on the fault of one spec (ConfigError if it does not parse)."""
-        kind, target, value = parse_fault_spec(spec)
+        kind, target, value = self.parse(spec)
         self.set(kind, True, target, value)
 
     def apply_frame(self, values: Mapping[str, float]) -> str:
@@ -254,17 +329,22 @@ class FaultSwitches:
         fid = int(values["test/fault_id"])
         if fid == 0:
             return "none"
-        kind = FAULT_IDS.get(fid)
+        kind = self.FAULT_IDS.get(fid)
         if kind is None:
             raise ValueError(f"unknown TEST_FaultId {fid}")
-        target = FAULT_TARGETS.get(int(values["test/fault_target"]))
+        target = self.FAULT_TARGETS.get(int(values["test/fault_target"]))
         on = bool(values["test/fault_on"])
         value = float(values["test/fault_value"])
         if kind == "modbus_exception" and on and int(value) not in _MODBUS_EXCEPTIONS:
             raise ValueError(f"modbus_exception: code {value:g} is not a Modbus exception code")
         self.set(kind, on, target, value)
         return f"{kind}{'' if target is None else ' ' + target} {'on' if on else 'off'}" + (
-            f" ({value:g})" if kind in ("can_drop", "bias", "latency", "modbus_exception") and on else "")
+            f" ({value:g})" if (kind in ("can_drop", "bias", "latency", "modbus_exception")
+                                or kind in self.VALUE_FAULTS) and on else "")
+
+    def value(self, kind: str) -> float:
+        """The value of a ``VALUE_FAULTS`` fault that is on, else 0 (healthy)."""
+        return self.values.get(kind, 0.0)
 
     # ------------------------------------------------------------------ applying
     def drop_frame(self) -> bool:
@@ -272,8 +352,8 @@ class FaultSwitches:
         p = self.can_drop
         return p > 0.0 and (p >= 1.0 or self._rng.random() < p)
 
-    def filter(self, t: float, values: dict[str, float], *, pressure_limit: float,
-               speed_limit: float) -> dict[str, float]:
+    def filter(self, t: float, values: dict[str, float], *, pressure_limit: float = math.inf,
+               speed_limit: float = math.inf) -> dict[str, float]:
         """Apply the sensor faults to measured values, in place.
 
         Order: latency (the value of ``latency`` seconds ago), freeze (the
@@ -283,7 +363,8 @@ class FaultSwitches:
             t: Time of the values [s] (monotonic, e.g. model time).
             values: ``{sensor: SI value}``; sensors missing from it are skipped.
             pressure_limit: The stand's pressure limit [Pa] (forced overpressure).
-            speed_limit: The stand's EM speed limit [rad/s] (forced overspeed).
+            speed_limit: The stand's speed limit [rad/s] (forced overspeed; the EM's on the A7V
+                stand, the rotor's overspeed trip on the KES stand, see :attr:`FORCED`).
 
         Returns:
             ``values``.
@@ -306,10 +387,10 @@ class FaultSwitches:
             for name, b in self.bias.items():
                 if name in values:
                     values[name] += b
-            if self.overpressure and "hst/pressure" in values:
-                values["hst/pressure"] = FORCED_OVERPRESSURE_FACTOR * pressure_limit
-            if self.overspeed and "em/speed" in values:
-                values["em/speed"] = FORCED_OVERSPEED_FACTOR * speed_limit
+            limits = {"pressure_limit": pressure_limit, "speed_limit": speed_limit}
+            for flag, (sensor, limit, factor) in self.FORCED.items():
+                if getattr(self, flag, False) and sensor in values:
+                    values[sensor] = factor * limits[limit]
         return values
 
     def describe(self) -> dict[str, object]:
@@ -326,7 +407,8 @@ class FaultSwitches:
                 out["latency"] = dict(self.latency)
             if self.modbus_exception:
                 out["modbus_exception"] = self.modbus_exception
-            for flag in _FLAGS:
+            for flag in self.FLAGS:
                 if getattr(self, flag):
                     out[flag] = True
+            out.update(self.values)
             return out

@@ -61,7 +61,30 @@ EXTRA_FAULTS = ("heartbeat_loss", "killed")
 TRUE = ("hst/pressure", "em/speed", "kes1/speed")
 
 
-class SteppedFaultStand(ModelStand):
+class FaultSchedule:
+    """Faults switched on at given run times, for a stepped stand: ``killed`` (nothing refreshed,
+    commands not taken), ``heartbeat_loss`` (the heartbeat no longer reaches the stand) or a switch of
+    ``self.faults``.  The stand sets ``_schedule = []``, ``killed``, ``hb_lost``, ``t_fault`` and ``faults``."""
+
+    def inject(self, t: float, kind: str, target: str | None = None, value: float = 1.0) -> None:
+        """Switch fault ``kind`` (a fault switch or one of :data:`EXTRA_FAULTS`) on at run time ``t``."""
+        self._schedule.append((t, kind, target, value))
+        self._schedule.sort(key=lambda x: x[0])
+
+    def _switch_due(self, t: float) -> None:
+        """Switch on every fault due at run time ``t``."""
+        while self._schedule and self._schedule[0][0] <= t + 1e-12:
+            _t, kind, target, value = self._schedule.pop(0)
+            self.t_fault = t if self.t_fault is None else self.t_fault
+            if kind == "killed":
+                self.killed = True
+            elif kind == "heartbeat_loss":
+                self.hb_lost = True
+            else:
+                self.faults.set(kind, True, target, value)
+
+
+class SteppedFaultStand(FaultSchedule, ModelStand):
     """The in-process stand with the emulator's I/O behaviour and fault switches (stepped clock).
 
     Args:
@@ -94,21 +117,8 @@ class SteppedFaultStand(ModelStand):
         self._t_modbus = self._t_status = -math.inf
 
     # ------------------------------------------------------------------ faults
-    def inject(self, t: float, kind: str, target: str | None = None, value: float = 1.0) -> None:
-        """Switch fault ``kind`` (a FaultSwitches kind or one of :data:`EXTRA_FAULTS`) on at run time ``t``."""
-        self._schedule.append((t, kind, target, value))
-        self._schedule.sort(key=lambda x: x[0])
-
     def _switch(self, t: float) -> None:
-        while self._schedule and self._schedule[0][0] <= t + 1e-12:
-            _t, kind, target, value = self._schedule.pop(0)
-            self.t_fault = t if self.t_fault is None else self.t_fault
-            if kind == "killed":
-                self.killed = True
-            elif kind == "heartbeat_loss":
-                self.hb_lost = True
-            else:
-                self.faults.set(kind, True, target, value)
+        self._switch_due(t)
 
     @property
     def tripped(self) -> bool:

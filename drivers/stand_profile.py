@@ -1,0 +1,79 @@
+"""What makes one stand differ from another on the wire: a small profile per stand kind.
+
+:class:`~drivers.wire_stand.WireStand` is one class for every stand; the
+profile chosen from the stand config's ``stand:`` key tells it the signal
+table, the CAN command frame and the commands it carries (and their values
+before the first write), the Modbus commands, the safe-state commands and
+the heartbeat frame.  Everything else (frames, registers, ranges, cycle
+times) comes from the DBC and the register map.
+
+>>> profile_for("kes").command_frame
+'RIG_Command'
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping
+
+from drivers.kes_stand_profile import KES_CAN_COMMANDS, KES_MODBUS_COMMANDS, KES_SAFE_COMMANDS
+from drivers.signals import A7V_ZM44_KES_SIGNALS, KES_STAND_SIGNALS, SignalSpec
+from drivers.stand import SAFE_COMMANDS
+
+__all__ = ["StandProfile", "A7V_PROFILE", "KES_PROFILE", "profile_for"]
+
+
+@dataclass(frozen=True)
+class StandProfile:
+    """The stand-specific part of the wire stand.
+
+    Attributes:
+        name: The stand config's ``stand:`` key.
+        signals: The stand's signal table (drivers/signals.py).
+        command_frame: The CAN frame sent every :meth:`~drivers.stand.Stand.write`.
+        can_commands: Its signals, with their values before the first write (SI).
+        modbus_commands: Commands written over Modbus when they change.
+        safe_commands: The safe state (SI); ``Stand.safe_commands``.
+        safe_can_defaults: CAN commands the safe state always sets, to this value if the call does not
+            name them (the other CAN commands change only when named, e.g. a brake torque held by
+            ``hold_safe``).
+        heartbeat_frame: The heartbeat frame (10 ms, see the DBC).
+    """
+
+    name: str
+    signals: tuple[SignalSpec, ...]
+    command_frame: str
+    can_commands: Mapping[str, float]
+    modbus_commands: tuple[str, ...]
+    safe_commands: Mapping[str, float]
+    safe_can_defaults: Mapping[str, float] = field(default_factory=dict)
+    heartbeat_frame: str = "RIG_Heartbeat"
+
+
+#: the A7V/ZM44 + KES stand (the behaviour WireStand always had)
+A7V_PROFILE = StandProfile(
+    name="a7v_zm44_kes", signals=A7V_ZM44_KES_SIGNALS, command_frame="RIG_Command",
+    can_commands={"a7v/displacement_setpoint": SAFE_COMMANDS["a7v/displacement_setpoint"],
+                  "valve/relief_active": 0.0, "valve/relief_setpoint": 0.0},
+    modbus_commands=("em/enable", "em/speed_setpoint", "valve/px10_reverse", "valve/px06"),
+    safe_commands=SAFE_COMMANDS,
+    safe_can_defaults={"a7v/displacement_setpoint": SAFE_COMMANDS["a7v/displacement_setpoint"],
+                       "valve/relief_active": 0.0},
+)
+
+#: the KES flywheel characterisation stand
+KES_PROFILE = StandProfile(
+    name="kes", signals=KES_STAND_SIGNALS, command_frame="RIG_Command",
+    can_commands={n: 0.0 for n in KES_CAN_COMMANDS}, modbus_commands=KES_MODBUS_COMMANDS,
+    safe_commands=KES_SAFE_COMMANDS, safe_can_defaults={"drive/torque_setpoint": 0.0},
+)
+
+_PROFILES = {p.name: p for p in (A7V_PROFILE, KES_PROFILE)}
+
+
+def profile_for(stand: str | None) -> StandProfile:
+    """The profile of a stand config's ``stand:`` key: ``"kes"`` the KES stand, anything else the A7V stand.
+
+    (Every :class:`models.stand_params.StandConfig` is an A7V/ZM44 + KES stand, whatever its name;
+    :class:`models.kes_stand_params.KesStandConfig` says ``stand: kes``.)
+    """
+    return _PROFILES.get(stand or "", A7V_PROFILE)

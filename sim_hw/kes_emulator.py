@@ -1,0 +1,154 @@
+"""The KES stand emulator: the KES stand model behind the KES stand's wire contract.
+
+:class:`KesEmulator` plays the KES stand's I/O controller (DBC node ``STAND``
+of ``config/can/kes.dbc``) and its Modbus gateway (``config/modbus/kes.yaml``)
+in a process of its own (``rig emulate --stand-config config/stands/kes.yaml``)::
+
+    emu = KesEmulator(load_kes_stand_config(path), kes_codec(), load_kes_register_map(),
+                      can_channel="rig0", modbus_port=0, faults=["bearing_overheat=500"])
+    emu.start(); emu.run(duration_s); emu.close()
+
+It is :class:`sim_hw.emulator_core.EmulatorCore` — the loop, catch-up,
+watchdog, orphan handling, CAN and Modbus sides of the A7V stand's emulator
+(sim_hw/emulator.py describes them) — around :class:`models.kes_stand_model.KesStandModel`:
+
+* **Physics against wall time**: whole 1 ms ticks of the model as the wall
+  clock moves, one compiled ``advance`` per catch-up (cap 5 s).
+* **CAN out**: the STAND frames at their cycle times (speeds, torques,
+  powers 1 ms; housing 10 ms; temperatures and status 100 ms), values from
+  the measurement path of :mod:`sim_hw.kes_io` (seeded sensor noise,
+  resolution, sensor faults, DBC saturation -> ``stand/fault_sensor``).
+* **CAN in**: ``RIG_Command`` -> drive and brake torque setpoints (clamped to
+  the config's drive and brake maxima); ``RIG_Heartbeat`` -> the watchdog;
+  ``TEST_FaultInjection`` -> :class:`sim_hw.kes_faults.KesFaultSwitches`.
+* **Modbus**: ``drive/enable`` (coil) and ``vacuum/pressure_setpoint``
+  (clamped to ultimate..atmospheric pressure) written by the controller are
+  applied; ``drive/current`` (estimate), ``drive/fault_code``,
+  ``vacuum/pump_on``, ``io/estop`` and ``kes/containment_closed`` pushed at
+  their poll periods.
+* **Supervision**: heartbeat lost (the DBC's 50 ms), the e-stop, the
+  containment open, a reported rotor speed above ``rotor.overspeed_trip_rpm``
+  -> safe state: drive disabled (coil read back 0), drive torque 0; the rotor
+  *coasts* (the emulator does not brake: the controller's safe-stop sequence
+  brakes within the brake's rating, and the brake command stays accepted).
+  Latched, ``STAND_Status`` SafeStop with the cause's flag, until an operator
+  reset (``TEST_FaultInjection`` FaultId 255); the drive commands are refused
+  meanwhile.
+* **Faults** (config ``--faults``, ``--fault``, the test frame; see
+  :mod:`sim_hw.kes_faults`): ``vacuum_loss``, ``bearing_overheat=W``,
+  ``vibration_rise=m/s``, ``brake_failure=share`` act on the physics (the
+  model's fault inputs), the sensor and wire faults as on the A7V stand.
+
+Not modelled (beyond what sim_hw/emulator.py lists): the servo drive's
+current loop beyond the model's first-order torque lag, the vacuum pump's
+own dynamics beyond the model's first-order pressure law, the e-stop's and
+interlock's wiring (they are fault switches).
+"""
+from __future__ import annotations
+
+import logging
+from typing import Callable, Iterable
+
+from drivers.can_codec import CanCodec
+from drivers.modbus_map import RegisterMap
+from models.kes_stand_model import COLUMNS, COMMANDS, KesStandModel
+from models.kes_stand_params import KesStandConfig
+from sim_hw import kes_io
+from sim_hw.emulator_core import EmulatorCore
+from sim_hw.faults import FaultSwitches
+from sim_hw.kes_faults import KesFaultSwitches
+
+__all__ = ["KesEmulator"]
+
+log = logging.getLogger("sim_hw.emulator")
+
+
+class KesEmulator(EmulatorCore):
+    """The KES stand's I/O controller and Modbus gateway around the KES stand model.
+
+    Args:
+        stand_cfg: Validated KES stand config (:func:`models.kes_stand_params.load_kes_stand_config`).
+        codec: The KES DBC codec (:func:`drivers.kes_stand_profile.kes_codec`).
+        register_map: The KES register map (:func:`drivers.kes_stand_profile.load_kes_register_map`).
+        can_channel: python-can channel (for ``rig_unix`` a name or an absolute directory).
+        modbus_port: TCP port; ``None`` the map's; ``0`` a free one.
+        faults: :class:`~sim_hw.kes_faults.KesFaultSwitches`, or fault specs; default none on.
+        can_interface: python-can interface name.
+        dt: Model tick [s].
+        catchup_cap_s: Longest gap integrated in one catch-up [s].
+        out: Where the ready and stop lines go.
+        seed: Seed of the sensor noise.
+    """
+
+    MODEL_COMMANDS = COMMANDS
+    LATCHED_COMMANDS = kes_io.LATCHED_COMMANDS
+    ENABLE = "drive/enable"
+    TRIPS = kes_io.TRIPS
+    FLAGS = kes_io.FLAGS
+    FAULTS_CLASS = KesFaultSwitches
+
+    def __init__(self, stand_cfg: KesStandConfig, codec: CanCodec, register_map: RegisterMap,
+                 can_channel: str, modbus_port: int | None = None,
+                 faults: FaultSwitches | Iterable[str] | None = None,
+                 *, can_interface: str = "rig_unix", dt: float = 1e-3, catchup_cap_s: float = 5.0,
+                 out: Callable[[str], None] | None = None, seed: int = 1) -> None:
+        if faults is not None and isinstance(faults, FaultSwitches) and not isinstance(faults, KesFaultSwitches):
+            raise TypeError("the KES emulator needs KesFaultSwitches (sim_hw/kes_faults.py)")
+        super().__init__(stand_cfg, codec, register_map, can_channel, modbus_port, faults,
+                         can_interface=can_interface, dt=dt, catchup_cap_s=catchup_cap_s, out=out)
+        self.meas = kes_io.KesMeasurement(stand_cfg, codec, self.faults, seed)
+        self.p_atm = stand_cfg.vacuum.atmospheric_pressure_Pa
+
+    # ------------------------------------------------------------------ the model
+    def _make_model(self) -> KesStandModel:
+        return KesStandModel(self.cfg, self.dt)
+
+    def _row_width(self) -> int:
+        return len(COLUMNS)
+
+    def _advance(self, n: int) -> int:
+        self.model.advance(n, out=self._out)
+        self._row = self._out[n - 1]
+        return n
+
+    def _set_model(self, name: str, value: float) -> None:
+        self.model.set_input(name, value)
+
+    def _model_command(self, name: str) -> float:
+        return self.model.input(name)
+
+    def _clamp_command(self, name: str, value: float) -> float:
+        return kes_io.clamp_command(self.cfg, name, value)
+
+    # ------------------------------------------------------------------ faults and safety
+    def _apply_fault_switches(self) -> None:
+        self.model.set_inputs(self.faults.model_inputs())      # the physics faults and the interlock
+        super()._apply_fault_switches()
+
+    def _apply_safe_state(self) -> None:
+        self.model.set_inputs(kes_io.STAND_SAFE_STATE)          # the rotor coasts; the brake is the controller's
+        if "drive/enable" in self.map.signals and self.server.running:
+            self.server.set_measurement("drive/enable", 0.0)   # the coil reads back what is applied
+
+    def _supervise(self, now: int) -> None:
+        super()._supervise(now)                                 # e-stop, heartbeat
+        for cause in kes_io.input_trips(self.faults):
+            self._trip(cause)
+
+    # ------------------------------------------------------------------ reporting
+    def _measurements(self) -> dict[str, float]:
+        values, saturated = self.meas.measure(self._row, self.model.t)
+        if saturated:
+            self._n["sensor_saturated"] += 1
+            self._flags["sensor"] = True
+        if self.meas.overspeed(values):
+            self._trip("overspeed")
+        return values
+
+    def _status_values(self) -> dict[str, float]:
+        return kes_io.status_values(self._state, self._flags)
+
+    def _modbus_values(self) -> dict[str, float]:
+        m = self.model
+        return kes_io.modbus_values(self._row, m.input("drive/enable"), m.input("vacuum/pressure_setpoint"),
+                                    self.faults, self.p_atm)
