@@ -27,6 +27,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     if is_bus_scenario(args.cyclogram):          # `vehicle:` at the top: the city bus model
         return main_simulate_bus(args)
+    from rig.kes_run import is_kes_cyclogram
+
+    if is_kes_cyclogram(args.cyclogram):         # `stand: kes`: the flywheel characterisation stand
+        return _simulate_kes(args)
     from rig.simulate import cyclogram_horizon_s, simulate
 
     horizon = cyclogram_horizon_s(args.cyclogram)
@@ -53,6 +57,24 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return _steps_and_exit(res)
 
 
+def _simulate_kes(args: argparse.Namespace) -> int:
+    from rig.kes_run import simulate_kes
+
+    args.safe_wait = 2400.0
+    if args.quiet or not sys.stderr.isatty() and not args.progress:
+        res = simulate_kes(args)
+    else:
+        from rich.progress import Progress, TextColumn, TimeElapsedColumn
+
+        with Progress(TextColumn("[bold]{task.fields[step]:<24}"), TextColumn("{task.completed:8.1f} s simulated"),
+                      TimeElapsedColumn(), transient=False) as bar:
+            task = bar.add_task("simulate", total=None, step="")
+            res = simulate_kes(args, progress=lambda t, step: bar.update(task, completed=t, step=step))
+    print(f"wrote {res.log_path} ({res.log_path.stat().st_size / 1e6:.2f} MB): {res.sim_time_s:.1f} s simulated "
+          f"in {res.wall_time_s:.2f} s ({res.sim_time_s / max(res.wall_time_s, 1e-9):.0f}x real time), {res.reason}")
+    return _steps_and_exit(res)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from rig.run_setup import run_command
 
@@ -69,7 +91,14 @@ def _cmd_reset(args: argparse.Namespace) -> int:
 
     if not args.ack.strip():
         raise ConfigError("<args>", None, "--ack", "the acknowledgement must say what was checked")
-    latch = Latch(args.stand, load_stand(args.stand_config).stand)
+    from rig.kes_run import is_kes_cyclogram
+
+    if is_kes_cyclogram(args.stand_config):     # the KES stand's file (`stand: kes`)
+        from models.kes_stand_params import load_kes_stand_config
+
+        latch = Latch(args.stand, load_kes_stand_config(args.stand_config).stand)
+    else:
+        latch = Latch(args.stand, load_stand(args.stand_config).stand)
     rec = latch.clear(args.ack.strip())
     if rec is None:
         print(f"the {latch.key} stand is not latched")
@@ -257,7 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=_cmd_export)
 
     em = sub.add_parser("emulate", help="run the stand emulator (CAN + Modbus, real time) on its own")
-    em.add_argument("--stand-config", required=True, help="stand YAML, e.g. config/stands/a7v_zm44_kes.yaml")
+    em.add_argument("--stand-config", required=True,
+                    help="stand YAML: config/stands/a7v_zm44_kes.yaml or config/stands/kes.yaml (its `stand:` "
+                         "key picks the emulator)")
     em.add_argument("--can-interface", default="rig_unix", help="python-can interface (default rig_unix)")
     em.add_argument("--can-channel", default="rig0", help="CAN channel (rig_unix: a name or an absolute directory)")
     em.add_argument("--modbus-port", type=int, default=None,
@@ -265,10 +296,12 @@ def build_parser() -> argparse.ArgumentParser:
     em.add_argument("--faults", metavar="FILE", help="YAML file with a list 'faults: [SPEC, ...]'")
     em.add_argument("--fault", action="append", metavar="SPEC",
                     help="fault switch, repeatable: can_drop=0.1, freeze=hst/pressure, bias=hst/pressure:2e5, "
-                         "latency=em/speed:0.02, modbus_silence, modbus_exception=4, overpressure, overspeed, estop")
+                         "latency=em/speed:0.02, modbus_silence, modbus_exception=4, overpressure, overspeed, estop; "
+                         "KES stand also: vacuum_loss, bearing_overheat=W, vibration_rise=m/s, brake_failure=share, "
+                         "containment_open (sensors kes/speed, kes/housing_pressure, ...)")
     em.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until signalled)")
-    em.add_argument("--dbc", help="DBC file (default config/can/a7v_zm44_kes.dbc)")
-    em.add_argument("--register-map", help="Modbus register map (default config/modbus/a7v_zm44_kes.yaml)")
+    em.add_argument("--dbc", help="DBC file (default config/can/<stand>.dbc: a7v_zm44_kes.dbc or kes.dbc)")
+    em.add_argument("--register-map", help="Modbus register map (default config/modbus/<stand>.yaml)")
     em.set_defaults(func=_cmd_emulate)
 
     rs = sub.add_parser("reset", help="acknowledge a safe stop: clear the stand's latch (rig/safe_stop.py)")

@@ -71,14 +71,17 @@ STEP_KEYS = ("name", "action", "targets", "duration", "until", "min_duration", "
 TOP_KEYS = ("cyclogram", "stand", "description", "initial", "steps", "bus_in_the_loop")   # the last: rig/bus_hil.py
 _TEXT_EXCLUDES = ("action", "targets", "duration", "until")
 
-#: What a command of the A7V/ZM44 + KES stand can be set to (SI), whatever the stand file says:
-#: switches are 0 or 1, k_hat is a fraction, setpoints are not negative.  The stand's own limits
-#: (relief valve maximum, EM speed) are checked where the stand config is known.
-ON_OFF_COMMANDS = ("em/enable", "valve/relief_active", "valve/px10_reverse", "valve/px06")
+#: What a command can be set to (SI), whatever the stand file says: switches are 0 or 1, k_hat is a
+#: fraction, setpoints are not negative (the KES stand's drive torque is signed: + accelerates the
+#: rotor).  The stand's own limits (relief valve maximum, EM speed, drive and brake torque) are checked
+#: where the stand config is known.
+ON_OFF_COMMANDS = ("em/enable", "valve/relief_active", "valve/px10_reverse", "valve/px06", "drive/enable")
 COMMAND_RANGES: dict[str, tuple[float, float]] = {
     "a7v/displacement_setpoint": (0.0, 1.0),
     "valve/relief_setpoint": (0.0, float("inf")),
     "em/speed_setpoint": (0.0, float("inf")),
+    "brake/torque_setpoint": (0.0, float("inf")),
+    "vacuum/pressure_setpoint": (0.0, float("inf")),
 }
 
 

@@ -38,6 +38,13 @@ A stand run (``/measurements`` with ``kes1/speed``, ``/commands`` with the valve
   ``hil/<step>/recovery_predicted_ratio`` (dE_KES / -dE_kin of
   :func:`rig.bus_hil_review.bus_hil_comparison`).
 
+A KES stand run (``/measurements`` with ``kes/speed`` and ``kes/shaft_torque``,
+:mod:`rig.kes_review`): ``kes/speed_max_rad_s``; the maxima of the bearing
+temperatures (``_K``), the vibration (``_m_s``) and the housing pressure
+(``_Pa``); ``kes/energy_in_J`` and ``kes/energy_out_J`` (the measured shaft
+work into and out of the rotor), ``kes/round_trip_ratio`` = out / in, and
+``kes/losses_J`` (the shaft work the kinetic-energy change and the brake leave).
+
 A bus run (metadata ``run.kind == "bus"``, :data:`rig.bus_scenario.LOG_LAYOUT`), with the
 definitions of :mod:`rig.recovery_sweep` applied to the log's cumulative energy accounts:
 
@@ -244,8 +251,12 @@ def kpis(log: LogData) -> dict[str, float]:
     summary = review_summary(log)
     out: dict[str, float] = {}
     _common(log, summary, out)
+    from rig.kes_review import is_kes_log, kes_kpis
+
     if is_bus_log(log):
         _bus(log, out)
+    elif is_kes_log(log):
+        kes_kpis(log, out)
     else:
         _stand(log, out)
         _hil(log, out)

@@ -146,6 +146,9 @@ def write_report(log: LogData, summary: dict, out_dir: str | Path) -> Path:
     run, prov = summary.get("run") or {}, summary.get("provenance") or {}
     phases = _phases(summary)
     bus = run.get("kind") == "bus"
+    from rig.kes_review import is_kes_log
+
+    kes = not bus and is_kes_log(log)
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>rig review: "
              f"{html.escape(str(run.get('cyclogram') or run.get('scenario') or log.path.name))}</title>"
              f"<style>{_CSS}</style></head><body>"]
@@ -183,11 +186,18 @@ def write_report(log: LogData, summary: dict, out_dir: str | Path) -> Path:
                              for e in shown[:200]], left=3))
     # 3 signals
     parts.append("<h2>Signals</h2>")
-    parts.append(_img((F.bus_traces if bus else F.traces)(log, phases), "signals per phase"))
+    if kes:
+        from rig.kes_review import kes_traces
+
+        parts.append(_img(kes_traces(log, phases), "signals per phase"))
+    else:
+        parts.append(_img((F.bus_traces if bus else F.traces)(log, phases), "signals per phase"))
     # 4 theory
     parts.append("<h2>Theory beside measurement</h2>")
     theory = None
-    if not bus:
+    if kes:
+        theory = _kes_theory(log, phases, parts)
+    elif not bus:
         from rig.report_theory import deviations, rerun_stand_models
 
         try:
@@ -215,11 +225,19 @@ def write_report(log: LogData, summary: dict, out_dir: str | Path) -> Path:
     # 5 energy
     parts.append("<h2>Energy flow</h2>")
     energy, source = summary.get("energy"), "the log's model energy account"
+    if kes:
+        from rig.kes_review import kes_energy
+
+        energy = kes_energy(log, theory)
+        source = ("the measured shaft torque, speed and brake power; losses split by the model re-run"
+                  if theory is not None else "the measured shaft torque, speed and brake power")
     if not energy and theory is not None:
         energy, source = _energy_from_theory(theory), "the re-run model's energy account on the log's commands"
     if energy:
-        parts.append(f"<p class='note'>from {source}; balance residual "
-                     f"{_f((energy.get('residual_fraction') or 0) * 100, '{:.3g}')} % of the largest term.</p>")
+        res = energy.get("residual_fraction")
+        parts.append(f"<p class='note'>from {source}; " + (
+            f"balance residual {_f(res * 100, '{:.3g}')} % of the largest term.</p>" if res is not None else
+            "the losses are the balance's rest (no model to check them against).</p>"))
         rows = [[kind, html.escape(k), _f((v or 0) / 1e3, "{:.3f}")]
                 for kind in ("input", "stored", "dissipated") for k, v in energy.get(kind, {}).items()]
         parts.append(_table(["kind", "component", "energy [kJ]"], rows, left=2))
@@ -228,7 +246,9 @@ def write_report(log: LogData, summary: dict, out_dir: str | Path) -> Path:
         parts.append("<p class='note'>the log has no energy account.</p>")
     # 6 KPIs
     parts.append("<h2>KPIs</h2>")
-    kp = stand_kpis(log, phases) if not bus else []
+    kp = stand_kpis(log, phases) if not bus and not kes else []
+    if kes:
+        parts += _kes_kpi_table(log, phases)
     if kp:
         parts.append(_table(["phase", "regime", "ΔE KES1 [kJ]", "ΔE EM shaft [kJ]", "A7V shaft work [kJ]",
                              "ZM44 shaft work [kJ]", "HST efficiency"],
@@ -263,6 +283,45 @@ def write_report(log: LogData, summary: dict, out_dir: str | Path) -> Path:
 _SIZES_JS = ("<script>addEventListener('load',()=>{for(const i of document.images){i.dataset.rendered="
              "i.naturalWidth+'x'+i.naturalHeight+'/'+Math.round(i.getBoundingClientRect().width)}"
              "document.body.dataset.loaded='1'})</script>")
+
+
+def _kes_theory(log: LogData, phases, parts: list[str]):
+    """The KES model re-run beside the measurement (section 4 of a KES run's report); the theory or None."""
+    from rig.kes_review import kes_deviations, kes_theory_overlay, rerun_kes_model
+
+    try:
+        theory = rerun_kes_model(log)
+    except Exception as exc:                            # noqa: BLE001 - the report says why, and goes on
+        parts.append(f"<p class='note'>model not re-run: {html.escape(str(exc))}</p>")
+        return None
+    if theory is None:
+        return None
+    parts.append(f"<p class='note'>the KES stand model ({html.escape(str(theory.stand_config))}: bearings and "
+                 "windage by housing pressure, Eq. 6) re-run on the stepped clock from the log's first measured "
+                 "speed, pressure and bearing temperatures with the log's own commands, without sensor noise.</p>")
+    parts.append(_img(kes_theory_overlay(log, theory, phases), "measured against the model"))
+    dev = kes_deviations(log, theory, phases)
+    parts.append(_table(["phase", "signal", "unit", "RMS", "max"],
+                        [[html.escape(d["phase"]), d["signal"], d["unit"], _f(d["rms"]), _f(d["max"])]
+                         for d in dev], left=3))
+    return theory
+
+
+def _kes_kpi_table(log: LogData, phases) -> list[str]:
+    from rig.kes_review import kes_phase_kpis
+
+    rows = kes_phase_kpis(log, phases)
+    if not rows:
+        return []
+    return ["<p class='note'>per phase, from the measured speed and shaft torque (J of the stand file): the "
+            "flywheel's efficiency dE/W charging and W/dE discharging (eta_KES of Eq. 6 as measured), the mean "
+            "loss power coasting.</p>",
+            _table(["phase", "kind", "n start [rpm]", "n end [rpm]", "mean M [N·m]", "shaft work [kJ]", "ΔE [kJ]",
+                    "loss [kJ]", "eta_KES", "loss power [W]"],
+                   [[html.escape(r["phase"]), r["kind"], _f(r["speed_start_rad_s"] * RPM, "{:.0f}"),
+                     _f(r["speed_end_rad_s"] * RPM, "{:.0f}"), _f(r["torque_mean_Nm"], "{:.1f}"),
+                     _f(r["shaft_work_J"] / 1e3), _f(r["energy_change_J"] / 1e3), _f(r["loss_J"] / 1e3),
+                     _f(r["efficiency"], "{:.4f}"), _f(r["loss_power_W"], "{:.0f}")] for r in rows], left=2)]
 
 
 def _at_a_glance(summary: dict, events: list[dict]) -> str:

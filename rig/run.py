@@ -139,7 +139,8 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
                   overrun: OverrunPolicy | None = None, cpu: int | None = None,
                   fifo_priority: int = 0, rt_helpers: tuple[int, ...] = (), coupling=None,
                   stand_config=None, safe_wait_max_s: float = SAFE_WAIT_MAX_S,
-                  stop_at_s: float | None = None, log_precision: str | None = None) -> RunResult:
+                  stop_at_s: float | None = None, log_precision: str | None = None,
+                  safe_policy=None) -> RunResult:
     """Run ``cyc`` on a configured (INACTIVE) ``stand``; the log goes to ``out`` (None: no log, for the
     fault campaign's cases, whose results are the supervisor's transitions).
 
@@ -157,8 +158,11 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
     With ``stand_config`` the cyclogram is checked against the stand's
     envelope first (:func:`rig.envelope.check_envelope`: CyclogramError,
     nothing started).  After a safe stop the loop waits at most
-    ``safe_wait_max_s`` for the flywheels.  ``stop_at_s`` ends the run at
-    that run time (step end "stopped"; the fault campaign's horizon).
+    ``safe_wait_max_s`` for the flywheels; ``safe_policy`` (optional, e.g. the KES stand's braking
+    within the brake's rating) is an object whose ``commands(m, dt)`` gives, every tick of that wait,
+    safe-state commands to apply (:meth:`drivers.stand.Stand.hold_safe`) and whose ``reason`` says
+    what it does.  ``stop_at_s`` ends the run at that run time (step end "stopped"; the fault
+    campaign's horizon).
     """
     if stand_config is not None:
         check_envelope(cyc, stand_config)
@@ -167,6 +171,7 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
     columns = {name: i for i, name in enumerate(("t",) + meas + cmds)}
     width = len(columns) + len(TIMING_SIGNALS)
     units = {s.name: s.unit for s in A7V_ZM44_KES_SIGNALS}
+    units.update({s.name: s.unit for s in stand.measured + stand.commands})
     n_m, n_c = len(meas), len(cmds)
     n_timing = width
     specs = [
@@ -191,7 +196,8 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
     log = (LogProcess(out, specs, width, md, live=live, precision=log_precision).start() if out is not None
            else _NoLog())
     commands = {name: 0.0 for name in cmds}
-    commands.update({"a7v/displacement_setpoint": 1.0})
+    if "a7v/displacement_setpoint" in commands:
+        commands["a7v/displacement_setpoint"] = 1.0
     commands.update(cyc.initial)
     row = np.zeros(width)
     coupled = row[n_timing:]
@@ -267,7 +273,7 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
                 break
             if end == "trip":
                 _safe_stop(stand, ck, clock, dt, log, row, n_m, cmds, res, progress, safe_wait_max_s,
-                           _safe_speed(stand_config))
+                           _safe_speed(stand_config), safe_policy)
                 break
             if end == "timeout" and step.on_timeout == "fail":
                 res.ok, res.reason = False, f"step '{step.name}' (line {step.line}) timed out"
@@ -307,20 +313,30 @@ def _safe_speed(cfg) -> float:
 
 
 def _safe_stop(stand: Stand, ck, clock: str, dt: float, log: LogProcess, row: np.ndarray, n_m: int,
-               cmds: tuple[str, ...], res: RunResult, progress, wait_max_s: float, safe_w: float) -> None:
-    """The safe state, then tick on (read and log) until the flywheels are below ``safe_w``."""
-    from drivers.stand import SAFE_COMMANDS
-
-    stand.deactivate()                        # displacement minimum, relief vented, EM off, heartbeat stopped
-    safe = {n: SAFE_COMMANDS.get(n, row[1 + n_m + i]) for i, n in enumerate(cmds)}
-    safe["rig/heartbeat"] = 0.0
+               cmds: tuple[str, ...], res: RunResult, progress, wait_max_s: float, safe_w: float,
+               policy=None) -> None:
+    """The safe state, then tick on (read and log) until the flywheels are below ``safe_w``; ``policy``
+    (optional) changes safe-state commands every tick (see :func:`run_cyclogram`)."""
+    stand.deactivate()                        # the stand's safe state (A7V: displacement minimum, relief
+    safe = {n: stand.safe_commands.get(n, row[1 + n_m + i]) for i, n in enumerate(cmds)}   # vented, EM off)
+    if "rig/heartbeat" in safe:
+        safe["rig/heartbeat"] = 0.0           # heartbeat stopped
     t0 = ck.now
-    log.event(t0, "safe_stop", "safe state applied: displacement minimum, relief valve open, EM disabled, "
-                               "heartbeat stopped; waiting for the flywheels", {"safe_speed_rad_s": safe_w})
+    what = ", ".join(f"{n} = {v:g}" for n, v in stand.safe_commands.items())
+    log.event(t0, "safe_stop", f"safe state applied ({what}), heartbeat stopped; waiting for the flywheels",
+              {"safe_speed_rad_s": safe_w})
+    reason = None
     while True:
         late_ns = ck.wait() if clock == "wall" else 0
         t_work = time.perf_counter_ns()
         m = stand.read(ck.now, dt)
+        if policy is not None:
+            held = policy.commands(m, dt)
+            stand.hold_safe(held)
+            safe.update({n: v for n, v in held.items() if n in safe})
+            if policy.reason != reason:
+                reason = policy.reason
+                log.event(ck.now, "safe_stop_policy", reason, {k: float(v) for k, v in held.items()})
         if clock == "wall":
             ck.done()
         else:

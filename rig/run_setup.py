@@ -54,6 +54,10 @@ def emulator_process(stand_config: Path, faults: list[str], timeout_s: float = 1
 
 def run_command(args) -> RunResult:
     """Carry out ``rig run`` as parsed by the CLI."""
+    from rig.kes_run import is_kes_cyclogram, run_kes_command
+
+    if is_kes_cyclogram(args.cyclogram):      # `stand: kes`: the flywheel characterisation stand
+        return run_kes_command(args)
     cyc = load_cyclogram(args.cyclogram, A7V_ZM44_KES_SIGNALS)
     stand_path = resolve_stand_config(cyc, args.stand_config)
     cfg = load_stand(stand_path)

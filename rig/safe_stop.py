@@ -121,6 +121,6 @@ class Latch:
 
 def wait_speeds(m, safe_w: float) -> tuple[bool, dict[str, float]]:
     """Whether every flywheel speed in ``m`` is below ``safe_w`` [rad/s], and the speeds."""
-    names = [n for n in ("em/speed", "kes1/speed", "kes2/speed") if n in m.table.index]
+    names = [n for n in ("em/speed", "kes1/speed", "kes2/speed", "kes/speed") if n in m.table.index]
     speeds = {n: float(m[n]) for n in names}
     return all(abs(v) < safe_w for v in speeds.values()), speeds

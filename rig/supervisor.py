@@ -163,7 +163,86 @@ class Transition:
     values: dict[str, float] = field(default_factory=dict)
 
 
-class Supervisor:
+class LimitSupervisor:
+    """What every stand's supervisor shares: level changes as :class:`Transition` objects, the derate caps,
+    the trip and the operator's reset.
+
+    A subclass sets ``rows`` (each with ``name``, ``quantity``, ``caps``), the arrays ``level``,
+    ``count``, ``_prev``, ``q``, ``thr``, ``watched``, ``watched_names`` and ``age_lim``, ``top`` = 0 and
+    ``_m`` = None, and implements :meth:`_evaluate` (the compiled call: returns the highest level),
+    :meth:`_values` (the numbers behind a level change) and :meth:`_cap_value` (a cap rule's value now).
+    """
+
+    QUANTITY_INDEX: dict[str, int] = {}
+
+    def _evaluate(self, m: Measurements, t: float, commands: dict[str, float]) -> int:
+        raise NotImplementedError
+
+    def _values(self, i: int, old: int, new: int) -> dict[str, float]:
+        raise NotImplementedError
+
+    def _cap_value(self, rule: str) -> float:
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ per tick
+    def check(self, m: Measurements, t: float, commands: dict[str, float]) -> list[Transition]:
+        """Evaluate the table on this tick's measurements; return the level changes (usually none)."""
+        self._m = m
+        self.top = self._evaluate(m, t, commands)
+        if np.array_equal(self.level, self._prev):
+            return []
+        out = []
+        for i in np.flatnonzero(self.level != self._prev):
+            out.append(self._transition(int(i), int(self._prev[i]), int(self.level[i]), m))
+        self._prev[:] = self.level
+        return out
+
+    def _transition(self, i: int, old: int, new: int, m: Measurements) -> Transition:
+        r = self.rows[i]
+        if r.quantity == "signal_age":
+            ratio = {n: float(m.age_s[j]) / lim for n, j, lim in zip(self.watched_names, self.watched, self.age_lim)}
+            stalest = max(ratio, key=lambda n: ratio[n] if ratio[n] == ratio[n] else math.inf)
+            k = self.watched_names.index(stalest)
+            values = {"age_s": float(m.age_s[self.watched[k]]), "limit_s": float(self.age_lim[k])}
+            return Transition(f"{r.name}: {stalest}", old, new, values)
+        return Transition(f"{r.name} [{r.quantity}]", old, new, self._values(i, old, new))
+
+    def caps(self) -> dict[str, float]:
+        """The command caps of every row at the derate level (or above): command -> highest allowed value."""
+        out: dict[str, float] = {}
+        for i in np.flatnonzero(self.level >= 2):
+            for command, rule in self.rows[i].caps:
+                out[command] = min(out.get(command, math.inf), self._cap_value(rule))
+        return out
+
+    def apply_caps(self, commands: dict[str, float]) -> dict[str, float]:
+        """The commands to write: ``commands`` with the derate caps applied (a copy when any applies)."""
+        caps = self.caps() if self.top >= 2 else None
+        if not caps:
+            return commands
+        out = dict(commands)
+        for name, cap in caps.items():
+            if name in out and out[name] > cap:
+                out[name] = cap
+        return out
+
+    def trip(self) -> Trip | None:
+        """The safe-stop cause when any row is at level 3 (the first such row), else None."""
+        if self.top < 3:
+            return None
+        i = int(np.flatnonzero(self.level >= 3)[0])
+        t = self._transition(i, 2, 3, self._m)
+        return Trip(f"{t.limit} ({LEVELS[3]})", t.values)
+
+    def reset(self) -> None:
+        """Clear every level and counter (an operator's acknowledgement; the filters keep their state)."""
+        self.level[:] = 0
+        self.count[:] = 0
+        self._prev[:] = 0
+        self.top = 0
+
+
+class Supervisor(LimitSupervisor):
     """The limit table of one stand, evaluated tick by tick.
 
     Args:
@@ -218,7 +297,7 @@ class Supervisor:
                     self.thr[i, j] = f * b
                 self.persist[i, j] = int(round(r.persistence_s[j] / self.dt))
         self.k_min = cfg.a7v.k_min
-        self._cap_value = {"k_min": cfg.a7v.k_min, "relief_85": 0.85 * self.lims["pressure"][0],
+        self._cap_values = {"k_min": cfg.a7v.k_min, "relief_85": 0.85 * self.lims["pressure"][0],
                            "speed_90": 0.9 * self.lims["em_speed"][0]}
         self.level = np.zeros(n, dtype=np.int64)
         self.count = np.zeros((n, 3), dtype=np.int64)
@@ -233,70 +312,18 @@ class Supervisor:
                    self.persist, self.level.copy(), self.count.copy())      # compile / load now
 
     # ------------------------------------------------------------------ per tick
-    def check(self, m: Measurements, t: float, commands: dict[str, float]) -> list[Transition]:
-        """Evaluate the table on this tick's measurements; return the level changes (usually none)."""
-        self._m = m
+    def _evaluate(self, m: Measurements, t: float, commands: dict[str, float]) -> int:
         self.cmd[0] = commands.get("valve/relief_active", 0.0)
         self.cmd[1] = commands.get("valve/relief_setpoint", 0.0)
         self.cmd[2] = commands.get("valve/px10_reverse", 0.0)
-        self.top = K.evaluate(m.table.values, m.age_s, self.cmd, t, self.dt, self.sig, self.watched, self.age_lim,
-                              self.par,
-                              self.state, self.q, self.src, self.thr, self.hyst, self.persist, self.level,
-                              self.count)
-        if np.array_equal(self.level, self._prev):
-            return []
-        out = []
-        for i in np.flatnonzero(self.level != self._prev):
-            out.append(self._transition(int(i), int(self._prev[i]), int(self.level[i]), m))
-        self._prev[:] = self.level
-        return out
+        return K.evaluate(m.table.values, m.age_s, self.cmd, t, self.dt, self.sig, self.watched, self.age_lim,
+                          self.par, self.state, self.q, self.src, self.thr, self.hyst, self.persist, self.level,
+                          self.count)
 
-    def _transition(self, i: int, old: int, new: int, m: Measurements) -> Transition:
+    def _values(self, i: int, old: int, new: int) -> dict[str, float]:
         r = self.rows[i]
-        qi = K.Q[r.quantity]
-        values = {r.quantity: float(self.q[qi]), "threshold": float(self.thr[i, max(new, old) - 1]),
-                  "limit": float(self.lims[r.limit][0])}
-        if r.quantity == "signal_age":
-            ratio = {n: float(m.age_s[j]) / lim for n, j, lim in zip(self.watched_names, self.watched, self.age_lim)}
-            stalest = max(ratio, key=lambda n: ratio[n] if ratio[n] == ratio[n] else math.inf)
-            k = self.watched_names.index(stalest)
-            values = {"age_s": float(m.age_s[self.watched[k]]), "limit_s": float(self.age_lim[k])}
-            return Transition(f"{r.name}: {stalest}", old, new, values)
-        return Transition(f"{r.name} [{r.quantity}]", old, new, values)
+        return {r.quantity: float(self.q[K.Q[r.quantity]]), "threshold": float(self.thr[i, max(new, old) - 1]),
+                "limit": float(self.lims[r.limit][0])}
 
-    def caps(self) -> dict[str, float]:
-        """The command caps of every row at the derate level (or above): command -> highest allowed value."""
-        out: dict[str, float] = {}
-        for i in np.flatnonzero(self.level >= 2):
-            for command, rule in self.rows[i].caps:
-                v = self._cap_value[rule]
-                out[command] = min(out.get(command, math.inf), v)
-        return out
-
-    def apply_caps(self, commands: dict[str, float]) -> dict[str, float]:
-        """The commands to write: ``commands`` with the derate caps applied (a copy when any applies)."""
-        caps = self.caps() if self.top >= 2 else None
-        if not caps:
-            return commands
-        out = dict(commands)
-        for name, cap in caps.items():
-            if name in out and out[name] > cap:
-                out[name] = cap
-        return out
-
-    def trip(self) -> Trip | None:
-        """The safe-stop cause when any row is at level 3 (the first such row), else None."""
-        if self.top < 3:
-            return None
-        i = int(np.flatnonzero(self.level >= 3)[0])
-        r = self.rows[i]
-        t = self._transition(i, 2, 3, self._m)
-        return Trip(f"{t.limit} ({LEVELS[3]})", t.values)
-
-    def reset(self) -> None:
-        """Clear every level and counter (an operator's acknowledgement; the filters keep their state)."""
-        self.level[:] = 0
-        self.count[:] = 0
-        self._prev[:] = 0
-        self.top = 0
-
+    def _cap_value(self, rule: str) -> float:
+        return self._cap_values[rule]

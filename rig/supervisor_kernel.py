@@ -13,7 +13,8 @@ as arrays, and
    stop) up when ``q[src[i]]`` has been at or above the level's threshold for
    its persistence (ticks, counted per level), and down one level when it has
    fallen below the current level's threshold times ``1 - hysteresis``
-   (level 3 latches: only :meth:`rig.supervisor.Supervisor.reset` clears it).
+   (level 3 latches: only :meth:`rig.supervisor.Supervisor.reset` clears it).  This level machine is
+   :func:`step_levels`, shared with the KES stand's kernel (:mod:`rig.kes_supervisor_kernel`).
 
 Rates are first-order filtered finite differences, ``r += (dx/dt - r) dt /
 (tau + dt)``; the displacement's is rectified first (``|dk/dt|``), so an
@@ -27,7 +28,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["QUANTITIES", "Q", "N_Q", "SIG", "N_SIG", "P", "N_P", "N_STATE", "evaluate"]
+__all__ = ["QUANTITIES", "Q", "N_Q", "SIG", "N_SIG", "P", "N_P", "N_STATE", "evaluate", "step_levels"]
 
 #: monitored quantities (name, SI unit)
 QUANTITIES = (
@@ -57,6 +58,66 @@ N_STATE = 7
 def _val(x, sig, k):
     j = sig[k]
     return x[j] if j >= 0 else np.nan
+
+
+@njit(cache=True, error_model="numpy")
+def step_levels(q, src, thr, hyst, persist, level, count):
+    """The level machine of every limit table (this one and :mod:`rig.kes_supervisor_kernel`'s).
+
+    Row ``i`` watches ``q[src[i]]``: for each level ``n`` (0 warn, 1 derate, 2 safe stop) ``count[i, n]``
+    counts the consecutive ticks at or above ``thr[i, n]`` (``inf``: unused); the row escalates to the
+    highest level whose count exceeds ``persist[i, n]`` ticks, and otherwise steps down one level when the
+    quantity is below the current level's threshold times ``1 - hyst[i]``.  Level 3 latches; a NaN
+    quantity (the stand has no such signal) leaves the row as it is.  ``level`` and ``count`` are
+    updated in place.
+
+    Returns:
+        The highest level of any row.
+    """
+    top = 0
+    for i in range(src.shape[0]):
+        v = q[src[i]]
+        lv = level[i]
+        if not v == v:                       # NaN: the stand has no such signal
+            continue
+        for n in range(3):
+            if v >= thr[i, n]:
+                count[i, n] += 1
+            else:
+                count[i, n] = 0
+        new = lv
+        for n in range(2, lv - 1, -1):       # escalate to the highest level whose persistence is met
+            if n + 1 > lv and count[i, n] > persist[i, n]:
+                new = n + 1
+                break
+        if new == lv and 0 < lv < 3 and v < thr[i, lv - 1] * (1.0 - hyst[i]):
+            new = lv - 1                     # one level down, through the hysteresis
+        level[i] = new
+        if new > top:
+            top = new
+    return top
+
+
+@njit(cache=True, error_model="numpy")
+def worst_age_ratio(age, watched, age_lim):  # pragma: no cover - compiled
+    """The largest ``age[watched[n]] / age_lim[n]``; inf if a watched signal was never received (NaN/inf)."""
+    worst = 0.0
+    for n in range(watched.shape[0]):
+        a_j = age[watched[n]] / age_lim[n]
+        if not a_j <= worst:                 # also NaN / inf: never received
+            worst = a_j if a_j == a_j else math.inf
+    return worst
+
+
+@njit(cache=True, error_model="numpy")
+def status_flags(x, sig, k_hb, k_state, t, t_grace):  # pragma: no cover - compiled
+    """``(heartbeat lost, in its safe stop)`` as the stand reports them (``sig[k_hb]``, ``sig[k_state]``:
+    ``stand/state`` 3); 0 during the first ``t_grace`` seconds (the status frames need the run's first
+    heartbeats); NaN for a stand without the signal."""
+    if t < t_grace:
+        return (0.0 if sig[k_hb] >= 0 else np.nan), (0.0 if sig[k_state] >= 0 else np.nan)
+    s = _val(x, sig, k_state)
+    return _val(x, sig, k_hb), ((1.0 if s == 3.0 else 0.0) if s == s else np.nan)
 
 
 @njit(cache=True, error_model="numpy")
@@ -105,22 +166,11 @@ def evaluate(x, age, cmd, t, dt, sig, watched, age_lim, par, st, q,
     q[7] = abs(_val(x, sig, 4) * w_em / par[3])
     q[8] = _val(x, sig, 5)
     q[9] = st[4]
-    worst = 0.0
-    for n in range(watched.shape[0]):
-        a_j = age[watched[n]] / age_lim[n]
-        if not a_j <= worst:                 # also NaN / inf: never received
-            worst = a_j if a_j == a_j else math.inf
-    q[10] = worst
+    q[10] = worst_age_ratio(age, watched, age_lim)
     q[11] = _val(x, sig, 6)
     g = _val(x, sig, 7)
     q[12] = 1.0 - g if g == g else np.nan
-    if t < par[14]:                          # the stand's status frames need the run's first heartbeats
-        q[13] = 0.0 if sig[8] >= 0 else np.nan
-        q[14] = 0.0 if sig[9] >= 0 else np.nan
-    else:
-        q[13] = _val(x, sig, 8)
-        s = _val(x, sig, 9)
-        q[14] = (1.0 if s == 3.0 else 0.0) if s == s else np.nan
+    q[13], q[14] = status_flags(x, sig, 8, 9, t, par[14])
     # plausibility: KES1 speed against the flow balance of the closed circuit (relief closed, p > gate)
     q[15] = 0.0
     if cmd[0] > 0.5 and p > par[12] and p < cmd[1] - par[13]:
@@ -131,25 +181,4 @@ def evaluate(x, age, cmd, t, dt, sig, watched, age_lim, par, st, q,
         else:                                # regime B: ZM44 pumps, A7V motors
             w_zm = (q_a7v / par[5] + par[7] * dpdt) / (par[6] * par[2])
         q[15] = abs(w_k1 - par[4] * w_zm) / par[8]
-    top = 0
-    for i in range(src.shape[0]):
-        v = q[src[i]]
-        lv = level[i]
-        if not v == v:                       # NaN: the stand has no such signal
-            continue
-        for n in range(3):
-            if v >= thr[i, n]:
-                count[i, n] += 1
-            else:
-                count[i, n] = 0
-        new = lv
-        for n in range(2, lv - 1, -1):       # escalate to the highest level whose persistence is met
-            if n + 1 > lv and count[i, n] > persist[i, n]:
-                new = n + 1
-                break
-        if new == lv and 0 < lv < 3 and v < thr[i, lv - 1] * (1.0 - hyst[i]):
-            new = lv - 1                     # one level down, through the hysteresis
-        level[i] = new
-        if new > top:
-            top = new
-    return top
+    return step_levels(q, src, thr, hyst, persist, level, count)
