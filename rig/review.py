@@ -37,6 +37,16 @@ _ENGINEERING = {
     "m/s": ("km/h", 3.6, 0.0),
     "m^3/s": ("L/min", 6e4, 0.0),
 }
+#: signal name -> (engineering unit, scale, offset) where the unit's default does not fit the quantity
+_ENGINEERING_BY_NAME = {
+    "kes/vibration": ("mm/s", 1e3, 0.0),          # an rms vibration velocity, not a vehicle's speed
+    "kes/housing_pressure": ("mbar", 1e-2, 0.0),  # a vacuum
+}
+
+
+def _eng_unit(name: str, unit: str) -> tuple[str, float, float] | None:
+    """How a signal is also shown in the text report (None: SI only)."""
+    return _ENGINEERING_BY_NAME.get(name) or _ENGINEERING.get(unit)
 
 
 def _num(x: Any) -> float | None:
@@ -308,10 +318,11 @@ def _fmt(x: Any, width: int = 11) -> str:
     return f"{x:.6g}".rjust(width)
 
 
-def _eng(x: float | None, unit: str) -> float | None:
-    if x is None or unit not in _ENGINEERING:
+def _eng(x: float | None, unit: str, name: str = "") -> float | None:
+    eng = _eng_unit(name, unit)
+    if x is None or eng is None:
         return None
-    _, scale, offset = _ENGINEERING[unit]
+    _, scale, offset = eng
     return x * scale + offset
 
 
@@ -326,8 +337,8 @@ def _phase_line(phase: dict[str, Any], signals: dict[str, Any]) -> str:
         if final is None:
             continue
         unit = (signals.get(name) or {}).get("unit", "")
-        if unit in _ENGINEERING:
-            final, unit = _eng(final, unit), _ENGINEERING[unit][0]
+        if _eng_unit(name, unit) is not None:
+            final, unit = _eng(final, unit, name), _eng_unit(name, unit)[0]
         parts.append(f"{name} {final:.4g}{' ' + unit if unit else ''}")
     return ", ".join(parts)
 
@@ -376,9 +387,9 @@ def format_summary(summary: dict[str, Any]) -> str:
             unit = st.get("unit", "")
             cells = " ".join(_fmt(st.get(k)) for k in ("min", "max", "final"))
             lines.append(f"  {name[:width]:<{width}} {unit or '-':<7}{cells}")
-            if unit in _ENGINEERING:
-                eng = " ".join(_fmt(_eng(st.get(k), unit)) for k in ("min", "max", "final"))
-                lines.append(f"  {'':<{width}} {_ENGINEERING[unit][0]:<7}{eng}")
+            if _eng_unit(name, unit) is not None:
+                eng = " ".join(_fmt(_eng(st.get(k), unit, name)) for k in ("min", "max", "final"))
+                lines.append(f"  {'':<{width}} {_eng_unit(name, unit)[0]:<7}{eng}")
 
     energy = summary.get("energy")
     if energy:

@@ -168,6 +168,17 @@ def test_format_summary_text():
     assert "truncated" not in plain and "did not finish" in plain and "Duration 0" in plain
 
 
+def test_vibration_and_vacuum_are_shown_in_their_own_units():
+    """m/s is shown as km/h for a vehicle but as mm/s for a vibration; a housing vacuum in mbar, not bar."""
+    s = {"signals": {"kes/vibration": {"unit": "m/s", "min": 0.0005, "max": 0.0071, "final": 0.001},
+                     "kes/housing_pressure": {"unit": "Pa", "min": 100.0, "max": 2000.0, "final": 100.0},
+                     "vehicle/speed": {"unit": "m/s", "min": 0.0, "max": 10.0, "final": 0.0}}}
+    text = format_summary(s)
+    assert re.search(r"^\s+mm/s\s+0.5\s+7.1\s+1$", text, re.M)
+    assert re.search(r"^\s+mbar\s+1\s+20\s+1$", text, re.M)
+    assert re.search(r"^\s+km/h\s+0\s+36\s+0$", text, re.M)
+
+
 # --------------------------------------------------------------------------- per-phase statistics
 def _ramp_log() -> LogData:
     """Ramps on a 10 ms grid over 0 .. 3 s; phases [0, 1] and [1, 2.5] (run_end at 2.5 s)."""
