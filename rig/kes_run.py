@@ -122,7 +122,7 @@ def run_kes_command(args) -> RunResult:
     if args.fast:
         stand = _stepped(cfg, specs, seed=1)
         md = {"provenance": provenance(files),
-              "run": {"stand": "KES model with the emulator's sensors (in-process)", "seed": "1"}}
+              "run": {"stand": "KES model with the emulator's sensors (in-process)", "seed": "1", "kind": "kes"}}
         with stand:
             return run_cyclogram(stand, cyc, args.out, clock="stepped", safety=_supervisor(cfg, stand, cyc),
                                  metadata=md, **common)
@@ -134,13 +134,13 @@ def run_kes_command(args) -> RunResult:
     overrun = OverrunPolicy(args.overrun, args.max_overruns)
     codec, rmap = kes_codec(KES_DBC), load_kes_register_map(KES_MAP)
     files["register_map"] = KES_MAP
-    md = {"provenance": provenance(files)}
+    md = {"provenance": provenance(files), "run": {"kind": "kes"}}
     latch = Latch(args.stand, cfg.stand)
     latch.check()                             # a safe stop nobody acknowledged: exit 3 before anything starts
     rt = dict(overrun=overrun, cpu=args.cpu, fifo_priority=args.fifo)
     if args.stand == "emulated":
         with emulator_process(stand_path, specs) as emu:
-            md["run"] = {"stand": f"emulated KES stand (pid {emu['pid']})"}
+            md["run"] = {"stand": f"emulated KES stand (pid {emu['pid']})", "kind": "kes"}
             stand = WireStand(cfg, codec, rmap, can_interface="rig_unix", can_channel=emu["can_channel"],
                               modbus_port=int(emu["modbus_port"]))
             with stand:
@@ -148,7 +148,7 @@ def run_kes_command(args) -> RunResult:
                 res = run_cyclogram(stand, cyc, args.out, clock="wall", safety=safety, metadata=md,
                                     rt_helpers=(int(emu["pid"]),), **rt, **common)
     else:
-        md["run"] = {"stand": f"lab KES stand ({args.can_interface}:{args.can_channel})"}
+        md["run"] = {"stand": f"lab KES stand ({args.can_interface}:{args.can_channel})", "kind": "kes"}
         stand = WireStand(cfg, codec, rmap, can_interface=args.can_interface, can_channel=args.can_channel)
         with stand:
             safety = _supervisor(cfg, stand, cyc, args.max_signal_age)

@@ -99,17 +99,20 @@ def load_tolerance(path: str | None, defaults: dict) -> Tolerance:
 
 # ----------------------------------------------------------------------------- which run, which files
 def log_kind(log: LogData) -> str:
-    """"bus", "simulate", "run_fast" or "wall" from the log's run record."""
+    """"bus", "simulate", "run_fast", "kes" (a stepped KES stand run) or "wall" from the log's run record."""
     run = log.metadata.get("run", {})
     if run.get("kind") != "bus" and run.get("clock") not in ("wall", "stepped"):
         raise ConfigError(str(log.path), None, "metadata.run.clock", f"unknown clock {run.get('clock')!r}")
+    if run.get("kind") == "kes" and run.get("clock") == "stepped":
+        return "kes"
     return ("bus" if run.get("kind") == "bus" else "wall" if run.get("clock") == "wall"
             else "run_fast" if run.get("stand", "").startswith("model") else "simulate")
 
 
 #: files a replay cannot do without (a wall-clock replay needs only the stand; others it checks if present)
 REQUIRED = {"bus": ("scenario", "vehicle_config"), "simulate": ("stand_config", "cyclogram"),
-            "run_fast": ("stand_config", "cyclogram"), "wall": ("stand_config",)}
+            "run_fast": ("stand_config", "cyclogram"), "kes": ("stand_config", "cyclogram"),
+            "wall": ("stand_config",)}
 
 
 def resolve_inputs(log: LogData, kind: str) -> list[dict]:
@@ -174,6 +177,14 @@ def replay_stepped(kind: str, log: LogData, files: dict[str, str], out: Path) ->
         if Path(veh).resolve() != Path(files["vehicle_config"]).resolve():
             notes.append(f"the scenario now names the vehicle {veh}, the log {files['vehicle_config']}")
         simulate_bus(files["scenario"], out, progress=False, log_precision=precision)
+    elif kind == "kes":             # rig simulate and rig run --fast of a KES cyclogram: the same stepped run
+        from rig.kes_run import simulate_kes
+        args, _ok = logged_run_args(run.get("command", ""), {})
+        if args.fault or args.faults:
+            notes.append("fault switches of the logged command are not replayed: " + " ".join(
+                (args.fault or []) + [args.faults or ""]))
+        simulate_kes(argparse.Namespace(cyclogram=files["cyclogram"], out=str(out), stand_config=files["stand_config"],
+                                        log_precision=precision, safe_wait=2400.0))
     elif kind == "simulate":
         from rig.simulate import simulate
         simulate(files["cyclogram"], out, stand_config=files["stand_config"], dt=float(run.get("dt_s", 1e-3)),
@@ -190,6 +201,21 @@ def replay_stepped(kind: str, log: LogData, files: dict[str, str], out: Path) ->
     return notes
 
 
+def _plant_periods(log: LogData, n: int, dt: float) -> np.ndarray:
+    """How many plant ticks a wall-clock stand ran before each of the log's first ``n`` reads: one, plus the
+    tick's lateness and the deadlines the loop skipped before it (from ``/timing``)."""
+    run, timing = log.metadata["run"], log.channels.get("/timing")
+    late, missed = np.zeros(n), np.zeros(n)
+    if timing is not None and len(timing) >= n and "timing/lateness_us" in timing.signals:
+        late = np.nan_to_num(timing["timing/lateness_us"][:n]) * 1e-6
+        work = np.nan_to_num(timing["timing/work_us"][:n]) * 1e-6 if "timing/work_us" in timing.signals else 0.0
+        if run.get("overrun_policy", "skip").startswith("skip"):    # WallClock.done() skips these deadlines
+            missed = np.floor((late + work) / dt)
+    # plant ticks at the k-th read: k + 1, the tick's lateness, the deadlines skipped before it
+    plant = np.round(np.arange(1, n + 1) + late / dt + np.concatenate([[0.0], np.cumsum(missed)[:-1]]))
+    return np.maximum(np.diff(np.concatenate([[0], plant.astype(np.int64)])), 0)
+
+
 def replay_wall(log: LogData, files: dict) -> tuple[dict[str, ChannelData], dict[str, dict], list[str]]:
     """The stand model driven by the log's own /commands: its /measurements, per-signal tolerances, notes."""
     from drivers.model_stand import ModelStand
@@ -199,15 +225,9 @@ def replay_wall(log: LogData, files: dict) -> tuple[dict[str, ChannelData], dict
         raise ConfigError(str(log.path), None, "/commands", "a wall-clock log needs /measurements and /commands")
     run = log.metadata["run"]
     dt, n = float(run.get("dt_s", 1e-3)), min(len(meas), len(cmds))
-    late, missed = np.zeros(n), np.zeros(n)
-    if timing is not None and len(timing) >= n and "timing/lateness_us" in timing.signals:
-        late = np.nan_to_num(timing["timing/lateness_us"][:n]) * 1e-6
-        work = np.nan_to_num(timing["timing/work_us"][:n]) * 1e-6 if "timing/work_us" in timing.signals else 0.0
-        if run.get("overrun_policy", "skip").startswith("skip"):    # WallClock.done() skips these deadlines
-            missed = np.floor((late + work) / dt)
-    # plant ticks at the k-th read: k + 1, the tick's lateness, the deadlines skipped before it
-    plant = np.round(np.arange(1, n + 1) + late / dt + np.concatenate([[0.0], np.cumsum(missed)[:-1]]))
-    period = np.maximum(np.diff(np.concatenate([[0], plant.astype(np.int64)])), 0)
+    period = _plant_periods(log, n, dt)
+    if run.get("kind") == "kes":
+        return _replay_wall_kes(log, n, dt, period)
     stand = ModelStand(load_stand(files["stand_config"]), dt)
     names = [s.name for s in stand.measured]
     cmd_names = [c for c in cmds.signals if c in {s.name for s in stand.commands}]
@@ -235,6 +255,56 @@ def replay_wall(log: LogData, files: dict) -> tuple[dict[str, ChannelData], dict
     args, _ok = logged_run_args(run.get("command", ""), {})
     if args.fault or args.faults:
         notes.append("the logged run had emulator fault switches: not replayed, expect divergence")
+    return rep, per, notes
+
+
+def _replay_wall_kes(log: LogData, n: int, dt: float, period: np.ndarray
+                     ) -> tuple[dict[str, ChannelData], dict[str, dict], list[str]]:
+    """A KES stand's wall-clock log: the KES model driven open loop by the log's own /commands, advanced by
+    the plant ticks of :func:`_plant_periods`, from the log's first measured state."""
+    from models.kes_stand_model import COL, COMMANDS, KesStandModel
+    from rig.kes_review import COMPARED, _cfg, _first
+
+    meas, cmds = log.channels["/measurements"], log.channels["/commands"]
+    cfg = _cfg(log)
+    model = KesStandModel(cfg, dt)
+    t_amb = cfg.bearings.ambient_temperature_K
+    model.reset(max(_first(meas, "kes/speed", 0.0), 0.0), _first(meas, "kes/housing_pressure", None)
+                if "kes/housing_pressure" in meas.signals else None,
+                (_first(meas, "kes/bearing_temp_de", t_amb), _first(meas, "kes/bearing_temp_nde", t_amb)))
+    names = [nm for nm, _s, _u in COMPARED if nm in meas.signals]
+    cols = [COL[nm] for nm in names]
+    cmd_names = [c for c in COMMANDS if c in cmds.signals]
+    cmd_vals = np.nan_to_num(cmds.values[:n, [cmds.signals.index(c) for c in cmd_names]])
+    values = np.empty((n, len(names)))
+    row = model.initial_row()
+    buf = np.zeros((max(int(period.max(initial=1)), 1), len(COL)))
+    for k in range(n):
+        if period[k] > 0:
+            row = model.advance(int(period[k]), out=buf)[-1]
+        values[k] = row[cols]
+        model.set_inputs(dict(zip(cmd_names, cmd_vals[k].tolist())))    # the row's commands: from the next tick
+    rep = {"/measurements": ChannelData("/measurements", names, dict(meas.units), meas.t[:n].copy(),
+                                        meas.as_stored(values), meas.precision)}
+    # per signal: 6 sigma of the sensor's noise plus a bit of the DBC and of the sensor (the model has neither),
+    # and the signal's frame period as lag
+    from drivers.kes_stand_profile import kes_codec
+    from models.kes_stand_params import load_kes_stand_config, sensor_noise
+    from rig.kes_review import _stand_file
+
+    noise = sensor_noise(load_kes_stand_config(_stand_file(log)))
+    per: dict[str, dict] = {}
+    with contextlib.suppress(ConfigError, OSError, KeyError):
+        codec = kes_codec()
+        for name in names:
+            sig = codec.signal(name)
+            std, res = noise.get(name, (0.0, 0.0))
+            per[name] = {"quantum": 6.0 * std + res + sig.resolution_si,
+                         "frame_ticks": int(math.ceil((codec.cycle_time_s(sig.frame) or 0.0) / dt))}
+    notes = [f"wall clock: the KES stand model driven open loop by the log's own /commands from its first measured "
+             f"state, without sensor noise (allowed: 6 sigma of each sensor's), {int(period.sum() - n)} extra plant "
+             "ticks for late and skipped ticks; not replayed: stalls of the stand side, its I/O controller, "
+             "emulator fault switches"]
     return rep, per, notes
 
 
@@ -353,7 +423,8 @@ def replay(log_path: str, tolerance_file: str | None = None, out: str | None = N
 
 
 def format_report(r: dict) -> str:
-    what = {"simulate": "rig simulate", "run_fast": "rig run --fast", "bus": "bus scenario", "wall": "wall-clock run"}
+    what = {"simulate": "rig simulate", "run_fast": "rig run --fast", "bus": "bus scenario", "wall": "wall-clock run",
+            "kes": "KES stand, stepped"}
     out = [f"replay of {r['log']} ({what[r['kind']]}, {r['clock']} clock, dt {r['dt_s']} s, {r['cyclogram']})"]
     for i in r["inputs"]:
         state = ("missing (not needed)" if i["path"] is None else "sha256 unchanged" if not i["changed"] else

@@ -8,9 +8,9 @@ is judged from the log.
 Expected values from config/stands/kes.yaml by hand (J = 10.11 kg·m²):
 
 * spin-up at 200 N·m for 20 s: dw/dt = 200 / 10.11 = 19.8 rad/s² up to the
-  drive's power corner 75 kW / 200 N·m = 375 rad/s (at 18.96 s), then
-  1/2 J (w² - 375²) = 75 kW (t - 18.96 s): 395 rad/s at 20 s (the losses,
-  below 1 N·m, and the 5 ms torque lag change that by < 0.5 %);
+  drive's power corner 75 kW / 200 N·m = 375 rad/s (at 18.96 s), then the
+  drive's 75 kW (the losses, below 1 N·m, and the 5 ms torque lag change
+  that by < 0.5 %);
 * ``bearing_overheat=30000``: 30 kW more into the drive-end bearing
   (C = 6000 J/K) heats it by 5 K/s from 20 °C, so it passes the 100 °C trip
   about 16 s after the emulator started (the run starts a second or two
@@ -45,7 +45,7 @@ steps:
   - name: spin_up
     text: "Set drive/torque_setpoint to 200 N·m for 20 s"
   - name: regenerate
-    text: "Set drive/torque_setpoint to -200 N·m until kes/speed < 20 rpm timeout 20 s"
+    text: "Set drive/torque_setpoint to -200 N·m until kes/speed < 20 rpm timeout 60 s"
   - "Set drive/torque_setpoint to 0 N·m, drive/enable to 0 for 0.5 s"
 """
 
@@ -56,6 +56,28 @@ def rig(*args, check=True):
                          timeout=600)
     if check and res.returncode != 0:
         raise AssertionError(f"rig {' '.join(map(str, args))} -> {res.returncode}\n{res.stdout}\n{res.stderr}")
+    return res
+
+
+def _host_stalled(out: Path) -> bool:
+    """The host stalled the rig: the supervisor saw a signal go stale (the emulator sends every 1 to 100 ms,
+    so a measurement older than its limit means the receive side did not run) or the stand reported its
+    heartbeat lost (the controller did not send for 50 ms).  This machine class stalls for up to 200 ms
+    (FIELD_NOTES.md); the supervisor is right to react, and the test runs again."""
+    log = read_log(out)
+    return any(e["kind"] in ("supervisor", "trip") and (e["message"].startswith("signal age")
+                                                        or e["message"].startswith("heartbeat lost"))
+               for e in log.events)
+
+
+def run_on_the_wire(*args, out: Path, attempts: int = 3):
+    """``rig run ... --stand emulated``, again (at most ``attempts`` times) when a host stall disturbed it."""
+    for k in range(attempts):
+        res = rig("run", *args, "--stand", "emulated", "--stand-config", STAND, "--out", out, check=False)
+        if k + 1 < attempts and res.returncode in (0, 1) and out.exists() and _host_stalled(out):
+            rig("reset", "--stand-config", STAND, "--ack", "test: the host stalled the controller")
+            continue
+        return res
     return res
 
 
@@ -72,7 +94,8 @@ def _rows(ch, t0, t1):
 
 def test_a_kes_cyclogram_runs_over_the_wire(cyclogram, tmp_path):
     out = tmp_path / "wire.mcap"
-    rig("run", cyclogram, "--stand", "emulated", "--stand-config", STAND, "--out", out)
+    res = run_on_the_wire(cyclogram, out=out)
+    assert res.returncode == 0, res.stdout + res.stderr
     log = read_log(out)
     m = log.channels["/measurements"]
     assert {"kes/speed", "kes/shaft_torque", "kes/housing_pressure", "kes/containment_closed",
@@ -81,17 +104,32 @@ def test_a_kes_cyclogram_runs_over_the_wire(cyclogram, tmp_path):
     t0 = steps["spin_up"]
     sel = _rows(m, t0 + 1.0, t0 + 7.0)                       # the torque is up, below the power corner
     slope = np.polyfit(m.t[sel], m["kes/speed"][sel], 1)[0]
-    assert slope == pytest.approx(200 / 10.11, rel=0.05)      # 19.8 rad/s^2 (5 %: the emulator's stalls)
-    assert np.nanmax(m["kes/speed"]) == pytest.approx(395.4, rel=0.03)
+    # 19.8 rad/s^2 on the controller's clock, which drifts against the emulator's when the host is loaded
+    # (measured: +7.5 % beside a parallel test run): 15 %; the exact physics is tested on the stepped clock
+    assert slope == pytest.approx(200 / 10.11, rel=0.15)
+    # above the power corner (375 rad/s) the drive delivers its 75 kW: M w from the transducer and the encoder
+    # (how far above the corner the rotor gets depends on when the step's end reaches the emulator: not judged)
+    corner = (m["kes/speed"] > 380.0) & (m["kes/shaft_torque"] > 100.0)
+    assert corner.sum() > 50
+    assert np.median((m["kes/shaft_torque"] * m["kes/speed"])[corner]) == pytest.approx(75e3, rel=0.02)
     assert not [e for e in log.events if e["kind"] in ("trip", "supervisor")]
     s = json.loads(rig("review", out, "--json").stdout)
     assert s["completed"] and s["timing"]["clock"] == "wall"
+    # replayed open loop on the model from the log's own commands: the same within the wall-clock tolerance
+    r = json.loads(rig("replay", out, "--json").stdout)
+    assert r["kind"] == "wall" and r["same"] and r["signals_compared"] == 4, r
+
+
+def test_a_stepped_kes_run_replays_bit_for_bit(cyclogram, tmp_path):
+    out = tmp_path / "fast.mcap"
+    rig("run", cyclogram, "--fast", "--stand-config", STAND, "--out", out)
+    r = json.loads(rig("replay", out, "--json").stdout)
+    assert r["kind"] == "kes" and r["bit_exact"] and r["same"], r
 
 
 def test_a_bearing_overheating_trips_and_the_brake_stops_the_rotor_within_its_rating(cyclogram, tmp_path):
     out = tmp_path / "trip.mcap"
-    res = rig("run", cyclogram, "--stand", "emulated", "--stand-config", STAND, "--out", out,
-              "--fault", "bearing_overheat=30000", "--safe-wait", "120", check=False)
+    res = run_on_the_wire(cyclogram, "--fault", "bearing_overheat=30000", "--safe-wait", "120", out=out)
     assert res.returncode == 1, res.stdout + res.stderr
     log = read_log(out)
     kinds = [e["kind"] for e in log.events]
