@@ -36,7 +36,7 @@ from rig.errors import CheckFailed, ConfigError
 from rig.kes_fit import COEFFICIENTS, KesFit, KesFitError, Segment, fit_kes_losses
 
 __all__ = ["MEASUREMENTS", "COMMANDS", "segments_from_log", "load_segments", "fit_kes_losses", "KesFit",
-           "KesFitError", "Segment", "write_kes_parameters", "build_parser", "add_characterise_parser",
+           "KesFitError", "Segment", "write_kes_parameters", "add_characterise_parser",
            "run_characterise_command", "main", "DEFAULT_MAX_RESIDUAL_SHARE"]
 
 RPM = math.pi / 30.0
@@ -395,14 +395,6 @@ def add_characterise_parser(sub) -> argparse.ArgumentParser:
     return p
 
 
-def build_parser(prog: str = "rig characterise") -> argparse.ArgumentParser:
-    """The parser of ``rig characterise``: ``kes LOG... [options]``."""
-    p = argparse.ArgumentParser(prog=prog, description="Characterise a component from stand logs.")
-    targets = p.add_subparsers(dest="target", metavar="TARGET", required=True)
-    _add_kes_arguments(targets.add_parser("kes", help="KES (flywheel) losses and inertia", description=_DESCRIPTION))
-    return p
-
-
 def run_characterise_command(args: argparse.Namespace) -> int:
     """``rig characterise kes``: 0 ok, 1 residual over the limit (ConfigError, exit 2, for bad input)."""
     for opt in ("window_s", "max_residual_share", "p_ref_Pa", "n_max_rpm"):
@@ -438,16 +430,10 @@ def run_characterise_command(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m rig.characterise_kes kes LOG...`` (``rig characterise kes LOG...``): the exit code."""
-    args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args))
-    except ConfigError as exc:
-        print(f"rig: error: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except CheckFailed as exc:
-        print(f"rig: {exc}", file=sys.stderr)
-        return exc.exit_code
+    """``rig characterise kes LOG...`` with ``argv`` starting at ``kes``: the exit code (the CLI's errors)."""
+    from rig.cli import main as rig_main
+
+    return rig_main(["characterise", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

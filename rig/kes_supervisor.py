@@ -216,16 +216,9 @@ class KesSupervisor(LimitSupervisor):
                  status_grace_s: float = 0.3, tau_rate_s: float = TAU_RATE_S):
         self.cfg, self.dt = cfg, float(dt)
         signals = tuple(signals)
-        idx = {n: i for i, n in enumerate(signals)}
-        self.signals = signals
-        self.sig = np.array([idx.get(n, -1) for n in K.SIG_NAMES], dtype=np.int64)
         age = FAST_AGE_S if max_age_s is None else float(max_age_s)
-        used = [n for n in dict.fromkeys(BASE_SIGNALS + tuple(watched) + SLOW_SIGNALS + STATUS_SIGNALS)
-                if n in idx]
-        self.watched = np.array([idx[n] for n in used], dtype=np.int64)
-        self.watched_names = used
-        self.age_lim = np.array([SLOW_AGE_S if n in SLOW_SIGNALS else STATUS_AGE_S if n in STATUS_SIGNALS
-                                 else age for n in used])
+        self._watch(signals, K.SIG_NAMES, BASE_SIGNALS + tuple(watched) + SLOW_SIGNALS + STATUS_SIGNALS,
+                    {**dict.fromkeys(STATUS_SIGNALS, STATUS_AGE_S), **dict.fromkeys(SLOW_SIGNALS, SLOW_AGE_S)}, age)
         self.lims = _limits(cfg)
         par = np.zeros(K.N_P)
         par[K.P["J"]] = cfg.rotor.inertia_kgm2
@@ -234,28 +227,15 @@ class KesSupervisor(LimitSupervisor):
         par[K.P["t_grace"]] = status_grace_s
         self.par = par
         self.rows = DEFAULT_ROWS
-        n = len(self.rows)
-        self.src = np.array([K.Q[r.quantity] for r in self.rows], dtype=np.int64)
-        self.thr = np.full((n, 3), np.inf)
-        self.persist = np.zeros((n, 3), dtype=np.int64)
-        self.hyst = np.array([r.hysteresis for r in self.rows])
-        self.row_limit = []                     #: per row: the limit behind its highest used level [SI]
-        for i, r in enumerate(self.rows):
-            for j, lv in enumerate(r.levels):
-                if lv is not None:
-                    self.thr[i, j] = lv[1] * self.lims[lv[0]][0]
-                self.persist[i, j] = int(round(r.persistence_s[j] / self.dt))
-            top_level = [lv for lv in r.levels if lv is not None][-1]
-            self.row_limit.append(self.lims[top_level[0]][0])
+        self._table([K.Q[r.quantity] for r in self.rows],
+                    [[np.inf if lv is None else lv[1] * self.lims[lv[0]][0] for lv in r.levels] for r in self.rows],
+                    [r.persistence_s for r in self.rows], [r.hysteresis for r in self.rows])
+        #: per row: the limit behind its highest used level [SI]
+        self.row_limit = [self.lims[[lv for lv in r.levels if lv is not None][-1][0]][0] for r in self.rows]
         self.m_max = cfg.brake.max_torque_Nm
         self.p_brake = cfg.brake.rated_power_kW * 1e3
-        self.level = np.zeros(n, dtype=np.int64)
-        self.count = np.zeros((n, 3), dtype=np.int64)
         self.state = np.zeros(K.N_STATE)
         self.q = np.zeros(K.N_Q)
-        self._prev = self.level.copy()
-        self.top = 0
-        self._m: Measurements | None = None
         K.evaluate(np.zeros(len(signals)), np.zeros(len(signals)), 0.0, self.dt, self.sig, self.watched,
                    self.age_lim, self.par, np.zeros(K.N_STATE), np.zeros(K.N_Q), self.src, self.thr, self.hyst,
                    self.persist, self.level.copy(), self.count.copy())      # compile / load now

@@ -173,7 +173,31 @@ class LimitSupervisor:
     :meth:`_values` (the numbers behind a level change) and :meth:`_cap_value` (a cap rule's value now).
     """
 
-    QUANTITY_INDEX: dict[str, int] = {}
+    def _watch(self, signals: tuple[str, ...], sig_names: tuple[str, ...], used: tuple[str, ...],
+               ages: dict[str, float], age_s: float) -> None:
+        """The stand's signals, the kernel's index of ``sig_names`` in them (-1: absent), and the watched
+        signals of ``used`` the stand has, each with its age limit (``ages``, else ``age_s``)."""
+        idx = {n: i for i, n in enumerate(signals)}
+        self.signals = tuple(signals)
+        self.sig = np.array([idx.get(n, -1) for n in sig_names], dtype=np.int64)
+        names = [n for n in dict.fromkeys(used) if n in idx]
+        self.watched = np.array([idx[n] for n in names], dtype=np.int64)
+        self.watched_names = names
+        self.age_lim = np.array([ages.get(n, age_s) for n in names])
+
+    def _table(self, src: list[int], thresholds: np.ndarray, persistence_s: np.ndarray, hysteresis: list[float]) -> None:
+        """The limit table's arrays (thresholds ``inf`` where a level is unused) and fresh levels."""
+        n = len(src)
+        self.src = np.array(src, dtype=np.int64)
+        self.thr = np.asarray(thresholds, dtype=float).reshape(n, 3)
+        self.persist = np.array(np.round(np.asarray(persistence_s, dtype=float).reshape(n, 3) / self.dt),
+                                dtype=np.int64)
+        self.hyst = np.array(hysteresis, dtype=float)
+        self.level = np.zeros(n, dtype=np.int64)
+        self.count = np.zeros((n, 3), dtype=np.int64)
+        self._prev = self.level.copy()
+        self.top = 0
+        self._m: Measurements | None = None
 
     def _evaluate(self, m: Measurements, t: float, commands: dict[str, float]) -> int:
         raise NotImplementedError
@@ -258,17 +282,11 @@ class Supervisor(LimitSupervisor):
                  max_age_s: float | None = None, status_grace_s: float = 0.3,
                  horizon_pressure_s: float = 0.01, horizon_energy_s: float = 1.0):
         self.cfg, self.dt = cfg, float(dt)
-        idx = {n: i for i, n in enumerate(signals)}
-        self.signals = signals
-        self.sig = np.array([idx.get(n, -1) for n in K.SIG_NAMES], dtype=np.int64)
         lim = cfg.limits
         age = max_age_s if max_age_s is not None else (getattr(lim, "signal_age_max_s", None) or 0.1)
         base = ("em/speed", "kes1/speed", "hst/pressure", "a7v/displacement", "a7v/torque")
-        used = [n for n in dict.fromkeys(base + tuple(watched) + SLOW_SIGNALS + STATUS_SIGNALS) if n in idx]
-        self.watched = np.array([idx[n] for n in used], dtype=np.int64)
-        self.watched_names = used
-        self.age_lim = np.array([SLOW_AGE_S if n in SLOW_SIGNALS else STATUS_AGE_S if n in STATUS_SIGNALS
-                                 else age for n in used])
+        self._watch(signals, K.SIG_NAMES, base + tuple(watched) + SLOW_SIGNALS + STATUS_SIGNALS,
+                    {**dict.fromkeys(STATUS_SIGNALS, STATUS_AGE_S), **dict.fromkeys(SLOW_SIGNALS, SLOW_AGE_S)}, age)
         self.lims = _limits(cfg)
         D = lambda cm3: cm3 * 1e-6 / (2.0 * math.pi)
         par = np.zeros(K.N_P)
@@ -285,28 +303,15 @@ class Supervisor(LimitSupervisor):
         par[K.P["t_grace"]] = status_grace_s
         self.par = par
         self.rows = DEFAULT_ROWS
-        n = len(self.rows)
-        self.src = np.array([K.Q[r.quantity] for r in self.rows], dtype=np.int64)
-        self.thr = np.full((n, 3), np.inf)
-        self.persist = np.zeros((n, 3), dtype=np.int64)
-        self.hyst = np.array([r.hysteresis for r in self.rows])
-        for i, r in enumerate(self.rows):
-            b = self.lims[r.limit][0]
-            for j, f in enumerate(r.fractions):
-                if f is not None:
-                    self.thr[i, j] = f * b
-                self.persist[i, j] = int(round(r.persistence_s[j] / self.dt))
+        self._table([K.Q[r.quantity] for r in self.rows],
+                    [[np.inf if f is None else f * self.lims[r.limit][0] for f in r.fractions] for r in self.rows],
+                    [r.persistence_s for r in self.rows], [r.hysteresis for r in self.rows])
         self.k_min = cfg.a7v.k_min
         self._cap_values = {"k_min": cfg.a7v.k_min, "relief_85": 0.85 * self.lims["pressure"][0],
                            "speed_90": 0.9 * self.lims["em_speed"][0]}
-        self.level = np.zeros(n, dtype=np.int64)
-        self.count = np.zeros((n, 3), dtype=np.int64)
         self.state = np.zeros(K.N_STATE)
         self.q = np.zeros(K.N_Q)
         self.cmd = np.zeros(3)
-        self._prev = self.level.copy()
-        self.top = 0
-        self._m: Measurements | None = None
         K.evaluate(np.zeros(len(signals)), np.zeros(len(signals)), self.cmd, 0.0, self.dt, self.sig,
                    self.watched, self.age_lim, self.par, np.zeros(K.N_STATE), np.zeros(K.N_Q), self.src, self.thr, self.hyst,
                    self.persist, self.level.copy(), self.count.copy())      # compile / load now
