@@ -307,7 +307,7 @@ def derivs(y, u, p, dy, pw):
     pw[6] = -pA * q_mk
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def control_energy(y, p):
     """Energy stored in the control system [J]: spool and piston kinetic and spring energy, p_0 fluid."""
     x, v, xc, vc, p0 = y[0], y[1], y[2], y[3], y[4]
@@ -320,7 +320,7 @@ def control_energy(y, p):
     return e
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def stored_energy(y, p, out):
     """Stored energies [J]: EM shaft (with KES2), KES1, circuit fluid, control system."""
     out[0] = 0.5 * p[P_J_EM] * y[6] * y[6]
@@ -415,7 +415,7 @@ def make_acc(p: np.ndarray) -> np.ndarray:
     return acc
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def outputs(y, u, p, out):
     """Measured quantities and diagnostics of the state (see the ``O_*`` indices)."""
     k = k_hat(y[2], p)

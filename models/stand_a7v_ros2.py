@@ -2,7 +2,9 @@
 
 Integrator: ROS2 (Verwer, Spee, Blom, Hundsdorfer 1999), a 2-stage, second
 order, L-stable linearly implicit Rosenbrock/W-method with gamma = 1 + 1/sqrt 2,
-finite-difference Jacobian refreshed every substep.  Why: the system is stiff
+and the analytic Jacobian of ``models/stand_a7v_jacobian.py`` (about the cost
+of one right-hand side; a forward difference cost nine), refreshed every
+``jac_every`` substeps and whenever a substep is rejected.  Why: the system is stiff
 (spool and piston modes at 1e3-1e4 1/s, the control chamber and the vented
 relief valve up to 1e5 1/s when valve 7 opens wide) and the stiff parameters
 are the ones the paper varies (b_pl, f, c_vl ...).  An explicit RK4 would need
@@ -11,6 +13,11 @@ damps the unresolved stiff modes instead of ringing (L-stability), and its
 order does not drop with an approximate Jacobian (W-method property).
 Energy accumulators integrate the power terms by the trapezoidal rule over
 each substep.
+
+:func:`step` allocates nothing (the LU's pivots live in a row of the scratch
+buffer) and is compiled with ``_nrt=False``: no reference counting of the
+views it takes of its scratch buffer, which cost half of a tick (see
+``models/stand_tick.py``).
 """
 from __future__ import annotations
 
@@ -20,43 +27,19 @@ import numpy as np
 from numba import njit
 
 from models.linalg import lu_factor, lu_solve
-from models.stand_a7v import (
-    ACC_LIMITER, ACC_REJECTED, N_POWERS, N_STATES, U_DISP_SET, _stops, derivs, xc_max,
-)
-from models.stand_params import P_H, P_K_MAX, P_K_MIN, P_LIM_RATE, P_X_PL_LEFT, P_X_PL_RIGHT
+from models.stand_a7v import ACC_LIMITER, ACC_REJECTED, N_POWERS, N_STATES, U_DISP_SET, _stops, derivs
+from models.stand_a7v_jacobian import jacobian
+from models.stand_params import P_H, P_K_MAX, P_K_MIN, P_LIM_RATE
 
 #: relative tolerance of a substep's local error estimate (see :func:`step`)
 RTOL = 5e-3
 
 GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 
-# typical magnitudes for the finite-difference Jacobian increments
+# typical magnitudes of the states: the integrator works in z = y / _SCALE
 _SCALE = np.array([1e-3, 1e-1, 1e-2, 1e-1, 1e6, 1e6, 1e2, 1e2])
-
-
-@njit(cache=True, error_model="numpy")
-def _jacobian(y, u, p, f0, jac, ytmp, ftmp, pwtmp):
-    """Forward-difference Jacobian of :func:`derivs` at y (f0 = derivs(y))."""
-    # Increments point into an active end stop, so the difference quotient
-    # stays on the side of the contact the state is on (a difference across
-    # the contact switch would put the switch's jump into the Jacobian).
-    top = xc_max(u, p)
-    for j in range(N_STATES):
-        d = 1.5e-8 * max(abs(y[j]), _SCALE[j])
-        if j <= 1 and y[0] <= p[P_X_PL_LEFT]:
-            d = -d
-        elif (j == 2 or j == 3) and y[2] <= 0.0:
-            d = -d
-        elif j == 1 and y[0] >= p[P_X_PL_RIGHT]:
-            d = abs(d)
-        elif j == 3 and y[2] >= top:
-            d = abs(d)
-        for i in range(N_STATES):
-            ytmp[i] = y[i]
-        ytmp[j] += d
-        derivs(ytmp, u, p, ftmp, pwtmp)
-        for i in range(N_STATES):
-            jac[i, j] = (ftmp[i] - f0[i]) / d
+_INV_SCALE = 1.0 / _SCALE
+_RATIO = _SCALE[None, :] / _SCALE[:, None]       # J_z = J_y * _RATIO
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -68,7 +51,7 @@ def _build_w(jac, h, w, piv):
     n = N_STATES
     for i in range(n):
         for j in range(n):
-            w[i, j] = -GAMMA * h * jac[i, j] * _SCALE[j] / _SCALE[i]
+            w[i, j] = -GAMMA * h * jac[i, j] * _RATIO[i, j]
         w[i, i] += 1.0
     lu_factor(w, piv)
 
@@ -85,14 +68,14 @@ def _ros2_try(y, ui, p, h, f0, w, piv, k1, k2, ytmp, ftmp, rhs, ynew, pw):
     """
     n = N_STATES
     for i in range(n):
-        rhs[i] = f0[i] / _SCALE[i]
+        rhs[i] = f0[i] * _INV_SCALE[i]
     lu_solve(w, piv, rhs, k1)
     for i in range(n):
         k1[i] *= _SCALE[i]
         ytmp[i] = y[i] + h * k1[i]
     derivs(ytmp, ui, p, ftmp, pw)
     for i in range(n):
-        rhs[i] = (ftmp[i] - 2.0 * k1[i]) / _SCALE[i]
+        rhs[i] = (ftmp[i] - 2.0 * k1[i]) * _INV_SCALE[i]
     lu_solve(w, piv, rhs, k2)
     e = 0.0
     for i in range(n):
@@ -105,7 +88,7 @@ def _ros2_try(y, ui, p, h, f0, w, piv, k1, k2, ytmp, ftmp, rhs, ynew, pw):
     return e
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def step(y, u, p, dt, substeps, acc, work, jac_every=1):
     """Advance the full model by one control tick ``dt`` [s] in ROS2 substeps.
 
@@ -125,24 +108,25 @@ def step(y, u, p, dt, substeps, acc, work, jac_every=1):
         dt: tick [s].  substeps: nominal ROS2 substeps per tick.
         acc: (N_ACC,) energy accumulators [J], counters and the stroke
             limiter's position, updated in place.
-        work: (8, 26) scratch buffer (see :func:`make_work`).
+        work: (27, 8) scratch buffer (see :func:`make_work`).
         jac_every: refresh the Jacobian every this many accepted substeps (ROS2
             keeps its order with a stale Jacobian).
     """
     n = N_STATES
-    w = work[:, 0:n]
-    jac = work[:, n:2 * n]
-    f0 = work[:, 2 * n]
-    k1 = work[:, 2 * n + 1]
-    k2 = work[:, 2 * n + 2]
-    ytmp = work[:, 2 * n + 3]
-    ftmp = work[:, 2 * n + 4]
-    rhs = work[:, 2 * n + 5]
-    pw0 = work[0:N_POWERS, 2 * n + 6]
-    pw1 = work[0:N_POWERS, 2 * n + 7]
-    ui = work[:, 2 * n + 8]
-    ynew = work[:, 2 * n + 9]
-    piv = np.empty(n, dtype=np.int64)
+    # rows, so that every matrix and vector is contiguous
+    w = work[0:n]
+    jac = work[n:2 * n]
+    f0 = work[2 * n]
+    k1 = work[2 * n + 1]
+    k2 = work[2 * n + 2]
+    ytmp = work[2 * n + 3]
+    ftmp = work[2 * n + 4]
+    rhs = work[2 * n + 5]
+    pw0 = work[2 * n + 6, 0:N_POWERS]
+    pw1 = work[2 * n + 7, 0:N_POWERS]
+    ui = work[2 * n + 8]
+    ynew = work[2 * n + 9]
+    piv = work[2 * n + 10]          # the LU's row permutation, as float64 indices
     # the stroke limiter moves to its command at a finite rate; the kernel
     # sees its actual position through a copy of the inputs
     for i in range(n):
@@ -153,7 +137,7 @@ def step(y, u, p, dt, substeps, acc, work, jac_every=1):
     h_min = h_nom / 64.0
     h_cur = h_nom
     derivs(y, ui, p, f0, pw0)
-    _jacobian(y, ui, p, f0, jac, ytmp, ftmp, pw1)
+    jacobian(y, ui, p, jac)
     _build_w(jac, h_nom, w, piv)
     h_w = h_nom
     fresh = True
@@ -167,7 +151,7 @@ def step(y, u, p, dt, substeps, acc, work, jac_every=1):
         e = _ros2_try(y, ui, p, h, f0, w, piv, k1, k2, ytmp, ftmp, rhs, ynew, pw1)
         if e > 1.0:
             if not fresh:
-                _jacobian(y, ui, p, f0, jac, ytmp, ftmp, pw1)
+                jacobian(y, ui, p, jac)
                 _build_w(jac, h, w, piv)
                 fresh = True
                 acc[ACC_REJECTED] += 1.0
@@ -200,7 +184,7 @@ def step(y, u, p, dt, substeps, acc, work, jac_every=1):
         if e < 0.25 and h_cur < h_nom:
             h_cur = min(h_nom, 2.0 * h_cur)
         if accepted % jac_every == 0 and t_done < dt * (1.0 - 1e-9):
-            _jacobian(y, ui, p, f0, jac, ytmp, ftmp, pw1)
+            jacobian(y, ui, p, jac)
             _build_w(jac, min(h_cur, dt - t_done), w, piv)
             h_w = min(h_cur, dt - t_done)
             fresh = True
@@ -208,4 +192,4 @@ def step(y, u, p, dt, substeps, acc, work, jac_every=1):
 
 def make_work() -> np.ndarray:
     """Scratch buffer for :func:`step`."""
-    return np.zeros((N_STATES, 2 * N_STATES + 10))
+    return np.zeros((2 * N_STATES + 11, N_STATES))

@@ -50,6 +50,7 @@ class StandModel:
         self.acc = np.zeros(kern.N_ACC)
         self.u = np.zeros(kern.N_INPUTS)
         self.work = make_work()
+        self._scratch = tk.make_scratch()
         self.tick_index = 0
         self._du = np.zeros(kern.N_INPUTS)
         self._ramp_left = np.zeros(kern.N_INPUTS, dtype=np.int64)
@@ -113,7 +114,7 @@ class StandModel:
     def initial_row(self) -> np.ndarray:
         """The log row of the current state, without advancing."""
         row = np.zeros(tk.N_COLS)
-        tk.write_row(self.t, self.y, self.ws, self.u, self.params, self.acc, row)
+        tk.write_row(self.t, self.y, self.ws, self.u, self.params, self.acc, row, self._scratch)
         return row
 
     def advance(self, n: int, out: np.ndarray, condition=None) -> tuple[int, bool]:
@@ -133,12 +134,12 @@ class StandModel:
             ei, ef = self._empty_i, self._empty_f
             k, fired = tk.run_ticks(n, self.tick_index, self.dt, self.substeps, self.jac_every,
                                     self.y, self.ws, self.u, self._du, self._ramp_left,
-                                    self.params, self.acc, self.work, out, False,
+                                    self.params, self.acc, self.work, self._scratch, out, False,
                                     ei, ei, ei, ef, ei, False, ei, ef, ef, ei)
         else:
             k, fired = tk.run_ticks(n, self.tick_index, self.dt, self.substeps, self.jac_every,
                                     self.y, self.ws, self.u, self._du, self._ramp_left,
-                                    self.params, self.acc, self.work, out, True,
+                                    self.params, self.acc, self.work, self._scratch, out, True,
                                     c.col, c.fn, c.op, c.thr, c.hold, c.join_or,
                                     c.held, c.rate, c.prev, c.seen)
         self.tick_index += int(k)

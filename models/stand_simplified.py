@@ -34,7 +34,7 @@ def _rates(wE, pA, k, u, p):
     return dwe, dwk
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def simplified_step(ws, pA0, k0, pA1, k1, u, p, dt, substeps):
     """Advance ``ws = [w_EM, w_KES1]`` by ``dt`` with p_A, k_hat going linearly from (pA0, k0) to (pA1, k1)."""
     h = dt / substeps

@@ -136,10 +136,10 @@ impacts:
 
 numerics:
   # ROS2 substeps per 1 ms tick (250 µs, halved where the error estimate
-  # asks for it) and Jacobian refresh (once per tick): against 64 substeps
+  # asks for it) and Jacobian refresh (once per tick): against 32 substeps
   # with a fresh Jacobian each, regime A stays within 0.006 rad/s, 0.05 bar
-  # and 0.003 of k_hat, and every step of the experiment ends within 3 ms.
-  # See models/stand_a7v.py for the integrator.
+  # and 0.003 of k_hat (tests/unit/models/test_integrator.py), and every step
+  # of the experiment ends within 3 ms.  See models/stand_a7v_ros2.py.
   substeps_per_tick: 4
   jacobian_every_substeps: 4
   orifice_transition_bar: 0.1    # regularised orifice law below this pressure difference

@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import models.linalg as la
 import models.stand_a7v as m
+import models.stand_a7v_jacobian as jac_mod
 import models.stand_a7v_ros2 as ros2
 from models.stand_model import StandModel
 from rig.mcap_log import read_log
@@ -42,7 +42,7 @@ RESULTS: dict = {}
 def plain_python_kernel():
     """Swap every compiled function the step kernel calls for its Python original."""
     saved = []
-    for mod in (m, ros2):
+    for mod in (m, ros2, jac_mod):
         for n in dir(mod):
             f = getattr(mod, n)
             if hasattr(f, "py_func") and not (mod is ros2 and n == "step"):

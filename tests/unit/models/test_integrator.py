@@ -31,11 +31,16 @@ def test_ros2_stability_function_is_l_stable():
 
 
 def test_lu_solve_matches_a_known_solution():
-    a = np.array([[4.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 4.0]])
-    x = np.array([1.0, -2.0, 3.0])
+    """8x8 systems (the size the kernels are compiled for) with a known solution."""
+    x = np.arange(1.0, 9.0) * np.array([1, -1] * 4)
+    a = np.diag(np.full(8, 4.0)) + np.diag(np.full(7, -2.0), 1) + np.diag(np.full(7, -2.0), -1)
     np.testing.assert_allclose(solve(a, a @ x), x, rtol=1e-13)
-    p = np.array([[0.0, 1.0], [1.0, 0.0]])           # needs a row swap
-    np.testing.assert_allclose(solve(p, np.array([2.0, 3.0])), [3.0, 2.0])
+    perm = np.eye(8)[[7, 0, 1, 2, 3, 4, 5, 6]]        # zero diagonal: needs row swaps
+    np.testing.assert_allclose(solve(perm, perm @ x), x, rtol=1e-15)
+    with pytest.raises(np.linalg.LinAlgError):
+        solve(np.zeros((8, 8)), x)
+    with pytest.raises(ValueError, match="8x8"):
+        solve(np.eye(3), x[:3])
 
 
 def _transient_start(cfg):
@@ -96,3 +101,31 @@ def test_parameter_vector_is_si(cfg):
     assert p[m.P_D_P] == pytest.approx(29e-6 / (2 * math.pi))     # m^3/rad
     assert p[m.P_P_TR] == pytest.approx(0.1e5)                    # Pa
     assert p[m.P_X_PL_NULL] == pytest.approx(1.4676e-3)           # m
+
+
+def test_shipped_numerics_agree_with_a_fine_reference_through_regime_a(cfg):
+    """The shipped substeps (and Jacobian refresh) against 32 substeps with a fresh Jacobian each.
+
+    From the moment the relief valve is set, 12 s of regime A: the pressure
+    rise, the pressure-limited start and the constant-pressure stage with k_hat
+    rising.  The tolerances are the config's stated accuracy (0.05 bar, 0.006
+    rad/s, 0.003 of k_hat), checked every 0.5 s.
+    """
+    base = _transient_start(cfg)
+    y0, u, p = base.y.copy(), base.u.copy(), base.params
+    acc0 = base.acc.copy()
+    runs = {}
+    for sub, je in ((cfg.numerics.substeps_per_tick, cfg.numerics.jacobian_every_substeps), (32, 1)):
+        y, acc, work = y0.copy(), acc0.copy(), ros2.make_work()
+        samples = []
+        for k in range(12000):
+            ros2.step(y, u, p, 1e-3, sub, acc, work, je)
+            if (k + 1) % 500 == 0:
+                samples.append((y[m.S_PA], y[m.S_WE], y[m.S_WK], m.k_hat(y[m.S_XC], p)))
+        runs[sub] = np.array(samples)
+    got, ref = runs[cfg.numerics.substeps_per_tick], runs[32]
+    assert ref[:, 0].max() > 20e5 and ref[:, 3].max() - ref[:, 3].min() > 0.05   # a real regime A
+    np.testing.assert_allclose(got[:, 0], ref[:, 0], atol=0.05e5)
+    np.testing.assert_allclose(got[:, 1], ref[:, 1], atol=0.006)
+    np.testing.assert_allclose(got[:, 2], ref[:, 2], atol=0.006)
+    np.testing.assert_allclose(got[:, 3], ref[:, 3], atol=0.003)
