@@ -31,6 +31,7 @@ import multiprocessing as mp
 import os
 import queue
 import signal
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -169,6 +170,14 @@ def _child(ring_name: str, path: str, channels: Sequence[ChannelSpec], metadata:
     if traces is not None:
         traces.close()
     ring.release()
+    if traces is None:
+        # The file is complete and closed.  A spawned child would now run the
+        # interpreter's teardown (numba/LLVM among it), about 0.14 s that the
+        # parent's close() waits for; nothing of ours needs it.  With live
+        # traces rerun's own threads get their normal shutdown.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
 
 
 class LogProcess:

@@ -23,8 +23,10 @@ arrive:
   parsing with 3-byte matches, a few percent smaller than zstd's level 3 on
   these columns at a cost of ~2 % of a core at 1 kHz;
 * rows written in bulk (longer blocks: a stepped run, or a logger catching up
-  after a stall): :data:`ZSTD_FAST`, level 3 with 4-byte matches, as fast as
-  level 3 (~400 MB/s), so a stepped run is not held up by its logger.
+  after a stall): :data:`ZSTD_FAST`, zstd's "fast" strategy (level 1) with
+  4-byte matches, so a stepped run is not held up by its logger: on the
+  Section 5.1 experiment it writes the 94 s of rows in 0.20 s against 0.24-0.28 s
+  for level 3 ("dfast"), for a file 1.3 % larger.
 
 The chunk takes the parameters of the block that closes it. ``compression_level``
 selects one plain zstd level for every chunk instead. What is left of a 1 kHz
@@ -65,9 +67,9 @@ _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none"
 #: ~3x its speed; tests/bench/test_bench_logs.py measures it)
 ZSTD_SMALL = dict(window_log=17, chain_log=12, hash_log=17, search_log=1, min_match=3, target_length=8,
                   strategy=zstandard.STRATEGY_BTOPT)
-#: zstd parameters of chunks of rows written in bulk: level 3 ("dfast") with 4-byte matches
-ZSTD_FAST = dict(window_log=17, chain_log=16, hash_log=17, search_log=1, min_match=4, target_length=0,
-                 strategy=zstandard.STRATEGY_DFAST)
+#: zstd parameters of chunks of rows written in bulk: the "fast" strategy (level 1) with 4-byte matches
+ZSTD_FAST = dict(window_log=17, chain_log=16, hash_log=16, search_log=1, min_match=4, target_length=0,
+                 strategy=zstandard.STRATEGY_FAST)
 #: a block of rows spanning at least this much log time is written in bulk [s]
 BULK_SPAN_S = 0.5
 
