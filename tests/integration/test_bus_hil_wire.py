@@ -35,13 +35,32 @@ def rig(*args):
     return res
 
 
+#: share of the wall clock's deadlines a run may skip for its bus-side numbers to be compared with --fast
+MAX_SKIPPED_SHARE = 0.02
+
+
+def _skipped_share(review: dict) -> float:
+    """Deadlines the loop skipped after overruns, as a share of the deadlines of the run."""
+    end = next(e for e in review["events"] if e["kind"] == "run_end")["values"]
+    skipped = end.get("skipped_ticks", 0.0)
+    return skipped / (skipped + review["timing"]["ticks"])
+
+
 def test_the_bus_in_the_loop_runs_over_the_wire(tmp_path):
+    """With the skip policy the run's clock advances only by the ticks it ran: where the host cannot keep
+    the 1 ms loop (seen: 11-13 % of the deadlines skipped on a loaded 2-core host, the controller, the
+    wire I/O, the emulator and the logger sharing it), regime A lasts that much longer on the stand than
+    in the log and KES1 ends it faster.  The run is tried twice; if both skipped more than 2 % of their
+    deadlines, the stand-side checks still hold and the comparison of the bus-side numbers is skipped, named."""
     wire, fast = tmp_path / "wire.mcap", tmp_path / "fast.mcap"
-    rig("run", str(CYC), "--out", str(wire), "--max-signal-age", "0.3", "--safe-wait", "10")
     rig("run", str(CYC), "--fast", "--out", str(fast))
-    log = read_log(wire)
-    review = json.loads(rig("review", str(wire), "--json").stdout)
     ref = json.loads(rig("review", str(fast), "--json").stdout)
+    for _attempt in range(2):
+        rig("run", str(CYC), "--out", str(wire), "--max-signal-age", "0.3", "--safe-wait", "10")
+        review = json.loads(rig("review", str(wire), "--json").stdout)
+        if _skipped_share(review) <= MAX_SKIPPED_SHARE:
+            break
+    log = read_log(wire)
     assert review["completed"] and review["run"]["clock"] == "wall"
     phases = {p["name"]: p for p in review["phases"]}
     em = log.channels["/measurements"]
@@ -57,6 +76,11 @@ def test_the_bus_in_the_loop_runs_over_the_wire(tmp_path):
     steps = [(s["step"], s["regime"]) for s in review["bus_in_the_loop"]["steps"]]
     assert steps == [("spin_up_kes2", "A"), ("regime_a", "A"), ("regime_b", "B")]
     b, b_ref = review["bus_in_the_loop"]["steps"][2], ref["bus_in_the_loop"]["steps"][2]
+    share = _skipped_share(review)
+    if share > MAX_SKIPPED_SHARE:
+        pytest.skip(f"the host did not keep the 1 ms loop: {share:.1%} of the deadlines skipped (limit "
+                    f"{MAX_SKIPPED_SHARE:.0%}); the stand-side checks passed, the bus-side numbers are not "
+                    f"comparable with --fast")
     # the stop ends when p_A has been below 0.3 bar for 1 s: on the wall clock that moment moves by a few
     # hundred ms of stand time (stalls, the wire's latency), and the open-loop prediction's end value with
     # it (1 m/s^2 x 0.3 s bus time = 0.3 m/s), so the end values compare to 5 % of the stop's start
