@@ -11,8 +11,9 @@ after the ROS2 scratch buffer changed shape).
 hash of every Python source of the five packages (``rig-<sha256[:16]>``
 under ``$NUMBA_CACHE_DIR``, or under ``$XDG_CACHE_HOME/rig/numba``, default
 ``~/.cache/rig/numba``, when that is not set; if that cannot be created,
-numba's own default stays).  Any change of the sources gives a fresh directory, so nothing stale is
-ever loaded; unchanged sources reuse their cache.  It runs from every
+numba's own default stays).  Any change of the sources gives a fresh
+directory, so nothing stale is ever loaded; unchanged sources reuse their
+cache.  It runs from every
 package's ``__init__``, before the first ``@njit(cache=True)`` is decorated,
 costs about a millisecond, and exports the directory so child processes use
 the same one.  Directories of other source versions are left in place (other

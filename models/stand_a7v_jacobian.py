@@ -9,8 +9,8 @@ evaluated at ``y`` and the derivative of the branch taken is returned; at a
 switch the branch is the one ``derivs`` takes, except exactly on the edge of
 the relief or the makeup valve, where it is the side p_A moves to, and the
 row of a cavitating control chamber, which holds p_0 on its floor (see
-:func:`jacobian`).  It costs about one
-``derivs`` call where the forward-difference Jacobian cost nine.
+:func:`jacobian`).  It costs about one ``derivs`` call where the
+forward-difference Jacobian cost nine.
 
 The partials, derived from the equations in the docstring of
 ``models/stand_a7v.py`` (rows: the derivative of state i; units follow, e.g.
