@@ -20,10 +20,16 @@ How it works:
   the directory, as CAN is a broadcast medium: a logger that joins the
   channel sees all traffic.  The peer list is re-read only when the
   directory changes (its mtime, with a guard for coarse timestamps).
-* A frame is one fixed-size datagram (:data:`FRAME`, 84 bytes): format version,
+* A frame is one fixed-size record (:data:`FRAME`, 84 bytes): format version,
   flags (extended, remote, error, FD, BRS, ESI), arbitration id, send
   timestamp (``time.time()``, the same clock in every process), data length
-  and 64 data bytes.
+  and 64 data bytes.  A datagram carries one record (:meth:`UnixDatagramBus.send`)
+  or several (:meth:`UnixDatagramBus.send_records`: the frames a node sends in one
+  tick, packed by the caller, e.g. by the compiled codec of
+  :mod:`drivers.can_plan`); :meth:`recv` returns them one by one, and
+  :meth:`UnixDatagramBus.drain_records` hands the raw records of every queued
+  datagram to a compiled decoder.  A batch takes one place in the receiver's
+  queue instead of one per frame.
 
 Full queues and dead peers.  A UNIX datagram queue holds only
 ``net.unix.max_dgram_qlen`` frames (10 here).  Sends never block for long and
@@ -47,6 +53,7 @@ directory; there is no network access.
 """
 from __future__ import annotations
 
+import collections
 import errno
 import itertools
 import logging
@@ -64,13 +71,17 @@ from can import BusABC, CanInitializationError, CanOperationError, Message
 from can.bus import CanProtocol
 from can.typechecking import AutoDetectedConfig, CanFilters
 
-__all__ = ["UnixDatagramBus", "FRAME", "default_base_dir", "channel_dir"]
+__all__ = ["UnixDatagramBus", "FRAME", "MAX_BATCH", "WARN_INTERVAL_S", "default_base_dir", "channel_dir"]
 
 LOG = logging.getLogger(__name__)
 
 #: version, flags, reserved, arbitration id, timestamp [s], data length, pad, data
 FRAME = struct.Struct("<BBHIdB3x64s")
 _VERSION = 1
+#: most records one datagram carries (:meth:`UnixDatagramBus.send_records`)
+MAX_BATCH = 16
+#: a sender warns about peers that stopped reading at most once in this interval [s]
+WARN_INTERVAL_S = 10.0
 _F_EXT, _F_RTR, _F_ERR, _F_FD, _F_BRS, _F_ESI = 0x01, 0x02, 0x04, 0x08, 0x10, 0x20
 _SUFFIX = ".sock"
 _TX_SUFFIX = ".tx"
@@ -146,6 +157,9 @@ class UnixDatagramBus(BusABC):
             send time.
         fd: Accept CAN FD frames (up to 64 bytes).
         base_dir: Base directory for named channels (tests, special setups).
+        rescan_s: Look at the channel directory (``os.stat``) at most this often when sending [s];
+            default 0, every send.  A peer that joins is seen within this time, one that leaves
+            at its first refused send; the rig's 1 kHz nodes use 0.05.
         **kwargs: Other python-can options (``bitrate``, ``single_handle``...):
             accepted and ignored.
 
@@ -163,6 +177,7 @@ class UnixDatagramBus(BusABC):
         preserve_timestamps: bool = False,
         fd: bool = False,
         base_dir: str | os.PathLike[str] | None = None,
+        rescan_s: float = 0.0,
         **kwargs: Any,
     ) -> None:
         try:
@@ -198,6 +213,11 @@ class UnixDatagramBus(BusABC):
         self._congested: set[str] = set()
         self._dir_mtime = -1
         self._scan_racy = True
+        self._next_scan_ns = 0
+        self._rescan_ns = int(max(0.0, float(rescan_s)) * 1e9)
+        self._rx_pending: collections.deque[Message] = collections.deque()
+        self._warn_next_ns = 0
+        self._warn_quiet: dict[str, int] = {}
         self._counts = dict.fromkeys(
             ("sent", "delivered", "dropped_full", "dropped_peers_gone", "waits", "stale_removed"), 0
         )
@@ -214,10 +234,13 @@ class UnixDatagramBus(BusABC):
     # ------------------------------------------------------------------ peers
     def _refresh_peers(self) -> None:
         """Re-read the channel directory if it may have changed (called with the lock)."""
+        now = time.time_ns()
+        if now < self._next_scan_ns:
+            return
+        self._next_scan_ns = now + self._rescan_ns
         mtime = os.stat(self._dir).st_mtime_ns
         if mtime == self._dir_mtime and not self._scan_racy:
             return
-        now = time.time_ns()
         names = {n for n in os.listdir(self._dir) if n.endswith(_SUFFIX)}
         if not self.receive_own_messages:
             names.discard(self._name)
@@ -275,14 +298,32 @@ class UnixDatagramBus(BusABC):
         """
         if not self._open:
             raise CanOperationError("rig_unix: cannot send on a closed bus")
-        datagram = self._encode(msg)
-        bound = self.full_wait_s if timeout is None else max(0.0, float(timeout))
+        self._deliver(self._encode(msg), 1, self.full_wait_s if timeout is None else max(0.0, float(timeout)))
+
+    def send_records(self, records: bytes | bytearray | memoryview, timeout: float | None = None) -> None:
+        """Deliver one datagram of whole :data:`FRAME` records (packed by the caller) to every other bus.
+
+        The same bounds and counters as :meth:`send` (``sent`` counts frames); the records are not
+        checked here -- the packer is (see :mod:`drivers.can_plan`).
+
+        Raises:
+            CanOperationError: The bus is shut down.
+            ValueError: ``records`` is not a whole number of records (1 to :data:`MAX_BATCH`).
+        """
+        if not self._open:
+            raise CanOperationError("rig_unix: cannot send on a closed bus")
+        n, rest = divmod(len(records), FRAME.size)
+        if rest or not 1 <= n <= MAX_BATCH:
+            raise ValueError(f"rig_unix: {len(records)} bytes are not 1..{MAX_BATCH} whole {FRAME.size}-byte records")
+        self._deliver(records, n, self.full_wait_s if timeout is None else max(0.0, float(timeout)))
+
+    def _deliver(self, datagram, frames: int, bound: float) -> None:
         with self._lock:
             try:
                 self._refresh_peers()
             except OSError as exc:
                 raise CanOperationError(f"rig_unix: channel {self._dir} unreadable: {exc}") from exc
-            self._counts["sent"] += 1
+            self._counts["sent"] += frames
             deadline: float | None = None
             for name, sock in list(self._peers.items()):
                 while True:
@@ -290,13 +331,13 @@ class UnixDatagramBus(BusABC):
                         sock.send(datagram)
                     except BlockingIOError:
                         if name in self._congested:
-                            self._drop_full(name)
+                            self._drop_full(name, frames)
                             break
                         if deadline is None:
                             deadline = time.monotonic() + bound
                         left = deadline - time.monotonic()
                         if left <= 0.0:
-                            self._drop_full(name)
+                            self._drop_full(name, frames)
                             break
                         self._counts["waits"] += 1
                         waiter = select.poll()  # woken when the peer reads (unix_dgram_poll)
@@ -308,16 +349,28 @@ class UnixDatagramBus(BusABC):
                             self._remove_stale(name)
                             break
                         raise CanOperationError(f"rig_unix: send to {name} failed: {exc}") from exc
-                    self._counts["delivered"] += 1
+                    self._counts["delivered"] += frames
                     self._congested.discard(name)
                     break
 
-    def _drop_full(self, name: str) -> None:
+    def _drop_full(self, name: str, frames: int = 1) -> None:
         if name not in self._congested:
-            LOG.warning("rig_unix: peer %s does not read; dropping its frames (counted)", name)
+            self._warn_congested(name)
         self._congested.add(name)
-        self._counts["dropped_full"] += 1
-        self._drops_by_peer[name] = self._drops_by_peer.get(name, 0) + 1
+        self._counts["dropped_full"] += frames
+        self._drops_by_peer[name] = self._drops_by_peer.get(name, 0) + frames
+
+    def _warn_congested(self, name: str) -> None:
+        """One WARNING per :data:`WARN_INTERVAL_S` at most, naming how often peers stopped reading since."""
+        now = time.monotonic_ns()
+        self._warn_quiet[name] = self._warn_quiet.get(name, 0) + 1
+        if now < self._warn_next_ns:
+            return
+        self._warn_next_ns = now + int(WARN_INTERVAL_S * 1e9)
+        text = ", ".join(f"{n} {k}x" for n, k in sorted(self._warn_quiet.items()))
+        self._warn_quiet.clear()
+        LOG.warning("rig_unix: peers stopped reading (their queue was full; frames dropped and counted): %s; "
+                    "at most one such line every %g s", text, WARN_INTERVAL_S)
 
     def _encode(self, msg: Message) -> bytes:
         data = bytes(msg.data or b"")
@@ -349,15 +402,17 @@ class UnixDatagramBus(BusABC):
         Raises:
             CanOperationError: The bus is shut down or the socket failed.
         """
+        if self._rx_pending:
+            return self._rx_pending.popleft(), False
         if not self._open:
             raise CanOperationError("rig_unix: cannot receive on a closed bus")
         try:
             try:
-                datagram = self._rx.recv(FRAME.size + 1)
+                datagram = self._rx.recv(FRAME.size * MAX_BATCH + 1)
             except BlockingIOError:
                 if not self._rx_poll.poll(None if timeout is None else max(0.0, timeout) * 1000.0):
                     return None, False
-                datagram = self._rx.recv(FRAME.size + 1)
+                datagram = self._rx.recv(FRAME.size * MAX_BATCH + 1)
         except BlockingIOError:
             return None, False
         except (OSError, ValueError) as exc:
@@ -366,7 +421,48 @@ class UnixDatagramBus(BusABC):
             raise CanOperationError(f"rig_unix: receive failed: {exc}") from exc
         if not self._open:
             raise CanOperationError("rig_unix: bus shut down while receiving")
-        return self._decode(datagram), False
+        n, rest = divmod(len(datagram), FRAME.size)
+        if rest or not 1 <= n <= MAX_BATCH:
+            return self._decode(datagram), False        # counted and refused there
+        for k in range(1, n):
+            msg = self._decode(datagram[k * FRAME.size:(k + 1) * FRAME.size])
+            if msg is not None:
+                self._rx_pending.append(msg)
+        return self._decode(datagram[:FRAME.size]), False
+
+    def drain_records(self, buf: bytearray | memoryview, max_datagrams: int = 64) -> tuple[int, int]:
+        """Copy every queued datagram's records into ``buf`` without waiting; for a compiled decoder.
+
+        Reads at most ``max_datagrams`` datagrams and stops early when ``buf`` has no room for a full
+        batch.  A datagram that is not a whole number of records is counted (``bad_frames``) and left
+        out.  Frames already taken by :meth:`recv` are not returned again.
+
+        Returns:
+            ``(bytes written, datagrams read)``; the records lie back to back from offset 0.
+
+        Raises:
+            CanOperationError: The bus is shut down or the socket failed.
+        """
+        if not self._open:
+            raise CanOperationError("rig_unix: cannot receive on a closed bus")
+        view = memoryview(buf)
+        off = read = 0
+        room = FRAME.size * MAX_BATCH
+        while read < max_datagrams and len(view) - off >= room:
+            try:
+                k = self._rx.recv_into(view[off:], room)
+            except BlockingIOError:
+                break
+            except (OSError, ValueError) as exc:
+                raise CanOperationError(f"rig_unix: receive failed: {exc}") from exc
+            read += 1
+            n, rest = divmod(k, FRAME.size)
+            if rest or n == 0 or view[off] != _VERSION:
+                self._bad_frames += 1
+                continue
+            self._received += n
+            off += k
+        return off, read
 
     def _decode(self, datagram: bytes) -> Message | None:
         if len(datagram) != FRAME.size or datagram[0] != _VERSION:

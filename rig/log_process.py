@@ -45,6 +45,8 @@ POLL_S = 0.01
 #: the open chunk is closed once it spans this much run time (64 KiB alone held ~0.15 s at 1 kHz
 #: of the emulated stand's 21 signals; a killed logger loses at most one chunk)
 CHUNK_S = 0.1
+#: live traces are sent to rerun once the kept rows span this much run time [s]
+LIVE_FLUSH_S = 0.5
 
 
 #: storage precisions a log may be written with (see :meth:`rig.mcap_log.LogWriter.add_channel`)
@@ -77,7 +79,14 @@ class ChannelSpec:
 
 
 class _LiveTraces:
-    """Decimated traces to rerun (a headless .rrd file and/or a gRPC viewer), batched per block."""
+    """Decimated traces to rerun (a headless .rrd file and/or a gRPC viewer), sent in batches.
+
+    Every ``decimate``-th row is kept (default 20: 50 Hz at 1 kHz) and the kept rows are sent once
+    they span :data:`LIVE_FLUSH_S` of run time: one ``send_columns`` per signal per flush.  Sending each
+    logger block (10 ms) as it came made one rerun chunk per signal per block, whose fixed cost (about
+    1 kB) was most of the trace file -- ~100 MB per minute of a 21-signal run; batched, it is a few
+    MB per minute, and the logger's CPU for the traces falls by the same factor.
+    """
 
     def __init__(self, live: dict, channels: Sequence[ChannelSpec]):
         from rig.analytics import disable_usage_analytics
@@ -92,14 +101,26 @@ class _LiveTraces:
         elif live.get("grpc"):
             self.rec.connect_grpc(live["grpc"])
         self.every = max(1, int(live.get("decimate", 20)))
+        self.flush_s = float(live.get("flush_s", LIVE_FLUSH_S))
         self.channels = [ch for ch in channels if ch.topic != "/timing"]
         self.sent = 0
+        self._kept: list[np.ndarray] = []
 
     def block(self, rows: np.ndarray) -> None:
+        """Keep the block's decimated rows; send once they span the flush interval."""
         sel = rows[(np.arange(len(rows)) + self.sent) % self.every == 0]
         self.sent += len(rows)
-        if len(sel) == 0:
+        if len(sel):
+            self._kept.append(sel.copy())
+        if self._kept and self._kept[-1][-1, 0] - self._kept[0][0, 0] >= self.flush_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send the kept rows (one column batch per signal)."""
+        if not self._kept:
             return
+        sel = np.concatenate(self._kept)
+        self._kept.clear()
         idx = [self.rr.TimeColumn("time", duration=sel[:, 0])]
         for ch in self.channels:
             for k, (name, _unit) in enumerate(ch.signals):
@@ -107,6 +128,7 @@ class _LiveTraces:
                                       columns=self.rr.Scalars.columns(scalars=sel[:, ch.start + k]))
 
     def close(self) -> None:
+        self.flush()
         self.rec.flush()
         self.rec.disconnect()
 

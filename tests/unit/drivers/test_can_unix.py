@@ -22,7 +22,7 @@ from pathlib import Path
 import can
 import pytest
 
-from drivers.can_unix import UnixDatagramBus
+from drivers.can_unix import FRAME, UnixDatagramBus
 
 ROOT = Path(__file__).resolve().parents[3]
 WAIT_S = 60.0  # generous bound for a child to start (import can ≈ 0.6 s) or answer
@@ -303,3 +303,42 @@ def test_can_logger_records_the_frames_sent(channel, spawn, tmp_path):
     logged = [m for m in can.LogReader(log_file) if m.arbitration_id != 0x7F0]
     assert [(m.arbitration_id, bytes(m.data)) for m in logged] == [(m.arbitration_id, bytes(m.data)) for m in sent]
     assert "100" in log_file.read_text()
+
+
+def _records(msgs: list[can.Message]) -> bytes:
+    """The wire records of ``msgs``, packed as one batch (the struct layout of FRAME, by hand)."""
+    return b"".join(FRAME.pack(1, 0, 0, m.arbitration_id, 0.0, len(m.data), bytes(m.data)) for m in msgs)
+
+
+def test_a_batch_of_records_takes_one_queue_place_and_arrives_frame_by_frame(channel):
+    batch = [can.Message(arbitration_id=0x100 + i, is_extended_id=False, data=bytes([i] * 8)) for i in range(6)]
+    with UnixDatagramBus(channel) as tx, UnixDatagramBus(channel) as rx:
+        for _ in range(9):                         # 9 datagrams of 6 frames: within the 10-datagram queue
+            tx.send_records(_records(batch))
+        got = [rx.recv(1.0) for _ in range(54)]
+        assert rx.recv(0.05) is None
+        assert tx.stats()["sent"] == 54 and tx.stats()["dropped_full"] == 0
+    assert [(m.arbitration_id, bytes(m.data)) for m in got] == [(b.arbitration_id, bytes(b.data)) for b in batch] * 9
+
+
+def test_drain_records_hands_every_queued_record_to_a_decoder_without_waiting(channel):
+    batch = [can.Message(arbitration_id=0x200 + i, is_extended_id=False, data=bytes([i])) for i in range(3)]
+    with UnixDatagramBus(channel) as tx, UnixDatagramBus(channel) as rx:
+        buf = bytearray(FRAME.size * 16 * 8)
+        assert rx.drain_records(buf) == (0, 0)     # nothing queued: returns at once
+        tx.send_records(_records(batch))
+        tx.send(batch[0])
+        time.sleep(0.05)
+        n, datagrams = rx.drain_records(buf)
+        assert (n, datagrams) == (4 * FRAME.size, 2)
+        ids = [FRAME.unpack_from(buf, k * FRAME.size)[3] for k in range(4)]
+        assert ids == [0x200, 0x201, 0x202, 0x200]
+        assert rx.stats()["received"] == 4
+
+
+def test_a_datagram_that_is_not_whole_records_is_refused(channel):
+    with UnixDatagramBus(channel) as tx:
+        with pytest.raises(ValueError):
+            tx.send_records(b"\x01" * (FRAME.size + 3))
+        with pytest.raises(ValueError):
+            tx.send_records(b"\x01" * (FRAME.size * 17))
