@@ -401,6 +401,7 @@ def _child(spec: _Spec) -> None:
         from drivers.can_codec import CanCodec
         from drivers.modbus_map import load_register_map
         from drivers.modbus_poller import ModbusPoller
+        from drivers.can_records import RecordIntake
         from drivers.wire_io import FrameIntake, RangeGuard, WarnLimiter
 
         if spec.cpus:
@@ -418,6 +419,8 @@ def _child(spec: _Spec) -> None:
         guard = RangeGuard.for_register_map(rmap, WarnLimiter(log))     # Modbus values: NaN, out of range
         if guard.names != tuple(spec.mb_signals):
             raise RuntimeError(f"the register map {spec.map_path} changed since the parent loaded it")
+        records = (RecordIntake(codec, spec.frames, spec.can_signals, log) if hasattr(bus, "drain_records")
+                   else None)                                     # compiled, its kernel loaded now
         poller = ModbusPoller(rmap)
         poller.start()
     except BaseException as exc:  # noqa: BLE001 - reported to the parent through the block
@@ -438,20 +441,10 @@ def _child(spec: _Spec) -> None:
     service.start()
     hdr, counts = v.hdr, v.counts
     try:
-        while not stop.is_set():
-            try:
-                msg = bus.recv(0.02)
-            except (can.CanError, OSError, ValueError) as exc:
-                if not stop.is_set():
-                    _put_text(v.err, f"CAN receive failed: {exc}")
-                    hdr[_STATE] = _FAILED
-                break
-            if msg is None:
-                continue
-            now = time.monotonic()
-            hdr[_SEQ_CAN] += 1
-            intake.take(msg, now, v.can_v, v.can_t, counts)
-            hdr[_SEQ_CAN] += 1
+        if records is not None:
+            _receive_records(records, v, bus, stop)
+        else:
+            _receive_messages(v, intake, bus, stop)
     finally:
         stop.set()
         service.join(2.0)
@@ -461,6 +454,55 @@ def _child(spec: _Spec) -> None:
             hdr[_STATE] = _STOPPED
         del hdr, counts, v, service
         _detach(shm)
+
+
+def _receive_messages(v: _Views, intake: Any, bus: Any, stop: threading.Event) -> None:
+    """Child's receive loop on any python-can interface: one ``can.Message`` at a time through FrameIntake."""
+    import can
+
+    hdr, counts = v.hdr, v.counts
+    while not stop.is_set():
+        try:
+            msg = bus.recv(0.02)
+        except (can.CanError, OSError, ValueError) as exc:
+            if not stop.is_set():
+                _put_text(v.err, f"CAN receive failed: {exc}")
+                hdr[_STATE] = _FAILED
+            return
+        if msg is None:
+            continue
+        now = time.monotonic()
+        hdr[_SEQ_CAN] += 1
+        intake.take(msg, now, v.can_v, v.can_t, counts)
+        hdr[_SEQ_CAN] += 1
+
+
+def _receive_records(intake: Any, v: _Views, bus: Any, stop: threading.Event) -> None:
+    """Child's receive loop on ``rig_unix``: wait for a datagram, drain them all, one compiled intake
+    (:class:`drivers.can_records.RecordIntake`, held to FrameIntake by tests/unit/drivers/test_can_records.py)."""
+    import select
+
+    import can
+
+    hdr, counts = v.hdr, v.counts
+    waiter = select.poll()
+    waiter.register(bus.fileno(), select.POLLIN)
+    while not stop.is_set():
+        try:
+            if not waiter.poll(20):
+                continue
+            n, _ = bus.drain_records(intake.buf)
+        except (can.CanError, OSError, ValueError) as exc:
+            if not stop.is_set():
+                _put_text(v.err, f"CAN receive failed: {exc}")
+                hdr[_STATE] = _FAILED
+            return
+        if n == 0:
+            continue
+        now = time.monotonic()
+        hdr[_SEQ_CAN] += 1
+        intake.take(n, now, v.can_v, v.can_t, counts)
+        hdr[_SEQ_CAN] += 1
 
 
 def _service(spec: _Spec, v: _Views, poller: Any, bus: Any, stop: threading.Event, guard: Any) -> None:

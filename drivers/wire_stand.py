@@ -117,6 +117,8 @@ import can
 import numpy as np
 
 from drivers.can_codec import CanCodec
+from drivers.can_plan import PACK_OK, CanPlan
+from drivers.can_records import RECORD_SIZE, pack_records
 from drivers.modbus_map import RegisterMap
 from drivers.wire_io import FrameIntake, ThreadIO, WireIO
 from drivers.signals import SignalSpec, SignalTable
@@ -244,12 +246,31 @@ class WireStand(Stand):
         self._cmd = dict(profile.can_commands)
         self._mb_last: dict[str, float] = {}
         self._tx_counter: Counter[str] = Counter()
+        self._tx_plan_setup()
         self._hb_period = codec.cycle_time_s(profile.heartbeat_frame) or 0.01
         self._hb_on = False
         self._hb_next: float | None = None
         self._hb_count = 0
         self._worst_age = 0.0
         self.last_trip: str | None = None
+
+    def _tx_plan_setup(self) -> None:
+        """The compiled plan of the command and heartbeat frames (vector: the command frame's signals,
+        then the heartbeat count)."""
+        frames = (self.profile.command_frame, self.profile.heartbeat_frame)
+        names = tuple(n for f in frames for n in self.codec.frame_signals(f))
+        self._tx_plan = CanPlan(self.codec, names)
+        self._tx_index = {n: i for i, n in enumerate(names)}
+        self._tx_k = {f: self._tx_plan.frame(f) for f in frames}
+        self._tx_vec = np.zeros(len(names))
+        self._tx_ks = np.zeros(2, dtype=np.int64)
+        self._tx_counters = np.zeros(2, dtype=np.int64)
+        self._tx_codes = np.zeros(2, dtype=np.int64)
+        self._tx_buf = np.zeros(2 * RECORD_SIZE, dtype=np.uint8)
+        self._tx_records = False
+        p = self._tx_plan                       # load the kernel now: its first call costs 0.1-0.3 s
+        pack_records(p.frames, p.sig_int, p.sig_real, self._tx_ks[:0], self._tx_vec, self._tx_counters[:0], 0,
+                     self._tx_buf, self._tx_codes[:0])
 
     # ------------------------------------------------------------------ lifecycle
     def _on_configure(self) -> None:
@@ -260,6 +281,7 @@ class WireStand(Stand):
             self._bus = can.Bus(interface=self.can_interface, channel=self.can_channel, **options)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
             raise DriverError(f"cannot open CAN {self.can_interface}:{self.can_channel}: {exc}") from exc
+        self._tx_records = hasattr(self._bus, "send_records")
         try:
             if process:
                 from drivers.wire_io_process import ProcessIO
@@ -396,21 +418,56 @@ class WireStand(Stand):
                 elif name in self._mb_commands and self._mb_last.get(name) != float(value):
                     self._io.mb_write(name, float(value))
                     self._mb_last[name] = float(value)
-            self._send(self.profile.command_frame, self._cmd)
+            frames = [self.profile.command_frame]
             if self._hb_on and (self._hb_next is None or t >= self._hb_next - 1e-9):
                 self._hb_count = (self._hb_count + 1) % 256
-                self._send(self.profile.heartbeat_frame, {"rig/heartbeat": float(self._hb_count)})
                 self._n["heartbeats_sent"] += 1
+                frames.append(self.profile.heartbeat_frame)
                 nxt = t + self._hb_period if self._hb_next is None else self._hb_next + self._hb_period
                 self._hb_next = nxt if nxt > t else t + self._hb_period   # after a stall: no burst
+            self._send_frames(frames)
         except (can.CanError, OSError, ValueError, KeyError, AttributeError) as exc:
             self._trip(f"write failed: {exc}", exc)
 
     def _send(self, frame: str, values: Mapping[str, float]) -> None:
+        """One frame through cantools (the safe state: not on the tick's path)."""
         msg = self.codec.encode(frame, values, counter=self._tx_counter[frame])
         self._tx_counter[frame] += 1
         self._bus.send(msg, timeout=self.send_timeout_s)
         self._n["frames_sent"] += 1
+
+    def _send_frames(self, frames: list[str]) -> None:
+        """The tick's frames (the command, and the heartbeat when due) packed by the compiled codec, one
+        datagram on ``rig_unix`` (one place in the stand's receive queue), frame by frame elsewhere.
+
+        Raises:
+            ValueError: A command outside its DBC range (more than half a bit), naming it.
+        """
+        plan, vec = self._tx_plan, self._tx_vec
+        for name, i in self._tx_index.items():
+            vec[i] = self._cmd[name] if name in self._cmd else float(self._hb_count)
+        n = len(frames)
+        for m, frame in enumerate(frames):
+            self._tx_ks[m] = self._tx_k[frame]
+            self._tx_counters[m] = self._tx_counter[frame]
+            self._tx_counter[frame] += 1
+        stamp = np.float64(time.time()).view(np.int64)
+        size = pack_records(plan.frames, plan.sig_int, plan.sig_real, self._tx_ks[:n], vec, self._tx_counters[:n],
+                            stamp, self._tx_buf, self._tx_codes[:n])
+        if size != n * RECORD_SIZE:
+            j = int(next(c for c in self._tx_codes[:n] if c != PACK_OK))
+            name = plan.signal_names[j] if j >= 0 else "?"
+            raise ValueError(f"{name} = {vec[plan.index[name]]:g} is outside its DBC range" if j >= 0
+                             else "frame buffer too short")
+        if self._tx_records:
+            self._bus.send_records(self._tx_buf[:size], timeout=self.send_timeout_s)
+        else:
+            for off in range(0, size, RECORD_SIZE):
+                rec = self._tx_buf[off:off + RECORD_SIZE]
+                self._bus.send(can.Message(arbitration_id=int.from_bytes(rec[4:8].tobytes(), "little"),
+                                           is_extended_id=bool(rec[1] & 1),
+                                           data=rec[20:20 + int(rec[16])].tobytes()), timeout=self.send_timeout_s)
+        self._n["frames_sent"] += n
 
     def _safe_state(self, commands: Mapping[str, float]) -> None:
         self._hb_on = False

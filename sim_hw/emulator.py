@@ -5,7 +5,7 @@ Modbus gateway, in a process of its own (``rig emulate``)::
 
     emu = Emulator(load_stand(path), CanCodec(dbc), load_register_map(rmap),
                    can_channel="rig0", modbus_port=0, faults=FaultSwitches(["freeze=hst/pressure"]))
-    emu.start()          # CAN bus, Modbus server, receive thread, model warmed up
+    emu.start()          # CAN bus, Modbus server, model warmed up
     emu.run(duration_s)  # the loop, until request_stop() (signal handler) or the duration
     emu.close()          # safe state, bus closed, server stopped; returns the counters
 
@@ -25,7 +25,7 @@ What it does:
   Values are the model's newest row (canonical names, SI) after the sensor
   faults; a value outside the DBC range saturates (like a transducer) and
   raises ``stand/fault_sensor``.
-* **CAN in** (a receive thread): ``RIG_Command`` → displacement setpoint (clamped to
+* **CAN in** (read in the loop, every iteration, before the watchdog judges): ``RIG_Command`` → displacement setpoint (clamped to
   the A7V's k_min..k_max), relief valve active and setpoint (clamped to the
   valve's ``setpoint_max_bar``); ``RIG_Heartbeat`` → the watchdog;
   ``TEST_FaultInjection`` → :class:`sim_hw.faults.FaultSwitches`.  Counted:
@@ -56,9 +56,12 @@ What it does:
   says ``SafeStop`` with the cause's flag.  Flags and the safe state latch
   until an operator reset, which the emulator takes as ``TEST_FaultInjection``
   FaultId 255 (clear all); commands of the safe-state signals are refused
-  meanwhile (``em/enable`` must be written again after the reset).  After the
-  emulator's own loop stalled (> 10 ms) the watchdog waits ``HB_GRACE_S`` before
-  judging, so frames queued during the stall are read first.
+  meanwhile (``em/enable`` must be written again after the reset).  The
+  watchdog judges what has arrived: every iteration first reads every queued
+  frame; after the emulator's own loop stalled (> 10 ms) it also waits
+  ``HB_GRACE_S`` (20 ms, two heartbeat periods) before judging, because
+  heartbeats sent while it was descheduled may have found its 10-datagram
+  queue full.
 * **An orphaned emulator exits, safe first.**  Started by
   :class:`sim_hw.launcher.EmulatorProcess` (which sets ``RIG_EMULATE_PARENT_PID``
   to its own PID) the loop checks every ``PARENT_POLL_S`` (0.1 s) whether that

@@ -2,7 +2,7 @@
 
 A mixin of :class:`sim_hw.emulator.Emulator` (split out to keep the module
 readable); it uses the emulator's codec, bus, counters and fault switches.
-Publishing runs in the emulator's loop; reception in its receive thread.
+Publishing and reception both run in the emulator's loop (:meth:`CanSide._drain_rx`).
 
 Received frames, like the stand's I/O controller would judge them (each kind
 counted in the emulator's counters, logged at WARNING the first time per
@@ -31,8 +31,11 @@ import logging
 import time
 
 import can
+import numpy as np
 
 from drivers.can_codec import DecodeError
+from drivers.can_plan import PACK_OK, CanPlan
+from drivers.can_records import RECORD_SIZE, pack_records
 from drivers.wire_io import WarnLimiter
 
 log = logging.getLogger("sim_hw.emulator")
@@ -41,24 +44,92 @@ log = logging.getLogger("sim_hw.emulator")
 class CanSide:
     """STAND frames out at their DBC cycle times; RIG_Command, RIG_Heartbeat, TEST_FaultInjection in."""
 
+    def _tx_setup(self) -> None:
+        """The compiled plan of the frames this node sends (called once, after ``self._tx`` is known)."""
+        names = tuple(sig for _name, _p, sigs in self._tx for sig, _lo, _hi in sigs)
+        self._tx_plan = CanPlan(self.codec, names)
+        self._tx_names = names
+        self._tx_k = {name: self._tx_plan.frame(name) for name, _p, _s in self._tx}
+        self._tx_vec = np.zeros(len(names))
+        self._tx_lo = np.array([lo for _n, _p, sigs in self._tx for _s, lo, _h in sigs])
+        self._tx_hi = np.array([hi for _n, _p, sigs in self._tx for _s, _l, hi in sigs])
+        self._tx_ks = np.zeros(len(self._tx), dtype=np.int64)
+        self._tx_counters = np.zeros(len(self._tx), dtype=np.int64)
+        self._tx_codes = np.zeros(len(self._tx), dtype=np.int64)
+        self._tx_buf = np.zeros(RECORD_SIZE * len(self._tx), dtype=np.uint8)
+        self._tx_records = hasattr(self.bus, "send_records")
+        p = self._tx_plan                       # load the kernel now: its first call costs 0.1-0.3 s
+        pack_records(p.frames, p.sig_int, p.sig_real, self._tx_ks[:0], self._tx_vec, self._tx_counters[:0], 0,
+                     self._tx_buf, self._tx_codes[:0])
+        self._tx_slice, start = {}, 0
+        for name, _p, sigs in self._tx:
+            self._tx_slice[name] = (start, start + len(sigs))
+            start += len(sigs)
+
     def _publish(self, now: int) -> None:
+        """Every due STAND frame of this iteration, packed by the compiled codec and sent as one batch."""
         values = self._measurements()
         values.update(self._status_values())
+        vec = self._tx_vec
+        for i, name in enumerate(self._tx_names):
+            vec[i] = values[name]
+        ok = (vec >= self._tx_lo) & (vec <= self._tx_hi)          # False for NaN
+        n = saturated = 0
         for name, period, sigs in self._tx:
             if now < self._tx_due[name]:
                 continue
             nxt = self._tx_due[name] + period
             self._tx_due[name] = nxt if nxt > now else now + period   # no burst after a stall
-            frame: dict[str, float] = {}
-            for sig, lo, hi in sigs:
-                v = values[sig]
-                if not lo <= v <= hi:           # also NaN
-                    v = lo if (v != v or v < lo) else hi
-                    self._n["sensor_saturated"] += 1
-                    self._flags["sensor"] = True
-                frame[sig] = v
-            self._send(name, frame)
+            counter = self._tx_counter[name]
+            self._tx_counter[name] = (counter + 1) % self.codec.counter_modulus(name)
+            if self.faults.drop_frame():
+                self._n["can_tx_dropped_fault"] += 1
+                continue
+            self._tx_ks[n], self._tx_counters[n] = self._tx_k[name], counter
+            n += 1
+            a, b = self._tx_slice[name]
+            saturated += b - a - int(ok[a:b].sum())
+        if saturated:
+            self._saturate(vec, ok, saturated)
+        if n:
+            self._send_batch(n)
         self._push_modbus(now=now)
+
+    def _saturate(self, vec: np.ndarray, ok: np.ndarray, count: int) -> None:
+        """A value outside the DBC range reads as the range's end (NaN as the low end), like a transducer;
+        ``count`` such values are in the frames sent now."""
+        bad = ~ok
+        self._n["sensor_saturated"] += count
+        self._flags["sensor"] = True
+        low = np.isnan(vec) | (vec < self._tx_lo)
+        vec[bad & low] = self._tx_lo[bad & low]
+        vec[bad & ~low] = self._tx_hi[bad & ~low]
+
+    def _send_batch(self, n: int) -> None:
+        plan = self._tx_plan
+        stamp = np.float64(time.time()).view(np.int64)
+        size = pack_records(plan.frames, plan.sig_int, plan.sig_real, self._tx_ks[:n], self._tx_vec,
+                            self._tx_counters[:n], stamp, self._tx_buf, self._tx_codes[:n])
+        bad = int((self._tx_codes[:n] != PACK_OK).sum())
+        if bad:
+            self._n["can_tx_errors"] += bad
+        if size == 0:
+            return
+        try:
+            if self._tx_records:
+                self.bus.send_records(self._tx_buf[:size])
+            else:
+                for off in range(0, size, RECORD_SIZE):
+                    rec = self._tx_buf[off:off + RECORD_SIZE]
+                    ident = int.from_bytes(rec[4:8].tobytes(), "little")
+                    self.bus.send(can.Message(arbitration_id=ident, is_extended_id=bool(rec[1] & 1),
+                                              data=rec[20:20 + int(rec[16])].tobytes()))
+        except (can.CanError, ValueError) as exc:
+            self._n["can_tx_errors"] += size // RECORD_SIZE
+            if self._n["can_tx_errors"] <= size // RECORD_SIZE:
+                log.warning("emulator: cannot send STAND frames: %s", exc)
+            return
+        self._n["can_tx"] += size // RECORD_SIZE
 
     def _send(self, name: str, values: dict[str, float], count_drop: bool = True) -> None:
         counter = self._tx_counter[name]
@@ -77,28 +148,28 @@ class CanSide:
             return
         self._n["can_tx"] += 1
 
-    # ------------------------------------------------------------------ receive thread
-    def _rx_loop(self) -> None:
+    # ------------------------------------------------------------------ reception (in the loop)
+    def _drain_rx(self, limit: int = 256) -> None:
+        """Take every frame that has arrived, without waiting (at most ``limit``), in the loop's thread.
+
+        Called at the start of every loop iteration, before the commands are applied and the watchdog
+        judges the heartbeat: after the emulator itself was descheduled it first reads what arrived
+        meanwhile, so its own stall is not taken for the controller's.  (A receive thread would be
+        descheduled with the loop and would cost GIL hand-offs besides.)
+        """
         bus = self.bus
-        assert bus is not None
-        self._rx_warn = WarnLimiter(log)
-        self._rx_limits = self._rx_ranges()
-        while not self._rx_stop.is_set():
+        for _ in range(limit):
             try:
-                msg = bus.recv(0.05)
+                msg = bus.recv(0.0)
             except can.CanError:
-                if not self._rx_stop.is_set():
-                    with self._lock:
-                        self._n["can_rx_errors"] += 1
-                    time.sleep(0.01)
-                continue
+                self._count("can_rx_errors")
+                return
             if msg is None:
-                continue
+                return
             try:
                 self._on_frame(msg)
             except Exception as exc:  # noqa: BLE001 - one bad frame must not end reception
-                with self._lock:
-                    self._n["can_rx_handler_errors"] += 1
+                self._count("can_rx_handler_errors")
                 log.warning("emulator: frame 0x%X: %r", msg.arbitration_id, exc)
 
     def _rx_ranges(self) -> dict[str, list[tuple[str, float, float]]]:

@@ -31,6 +31,7 @@ from drivers.can_codec import CanCodec
 from drivers.modbus_map import RegisterMap
 from rig.errors import DriverError
 from sim_hw.faults import FaultSwitches
+from drivers.wire_io import WarnLimiter
 from sim_hw.emulator_can import CanSide
 from sim_hw.modbus_server import ModbusServer
 
@@ -151,8 +152,6 @@ class EmulatorCore(CanSide):
         self._fault_version = -1
         self._mb_faults: tuple[bool, int] = (False, 0)
         self._stop = threading.Event()
-        self._rx_stop = threading.Event()
-        self._rx_thread: threading.Thread | None = None
         self._stall_max_ns = 0
         self._started = False
 
@@ -163,7 +162,7 @@ class EmulatorCore(CanSide):
         return self.server.address
 
     def start(self) -> None:
-        """Open the CAN bus, start the Modbus server and the receive thread, warm the model up.
+        """Open the CAN bus, start the Modbus server, warm the model up (frames are read in :meth:`run`).
 
         Raises:
             DriverError: The bus cannot be opened or the port cannot be bound.
@@ -182,8 +181,9 @@ class EmulatorCore(CanSide):
             raise
         self._push_modbus(force=True, now=0)
         self._apply_fault_switches()
-        self._rx_thread = threading.Thread(target=self._rx_loop, name="emulator-can-rx", daemon=True)
-        self._rx_thread.start()
+        self._rx_warn = WarnLimiter(log)
+        self._rx_limits = self._rx_ranges()
+        self._tx_setup()
         self._started = True
         host, port = self.modbus_address
         self._print(json.dumps({"event": "ready", "can_interface": self.can_interface,
@@ -205,9 +205,6 @@ class EmulatorCore(CanSide):
         name = "STAND_Status"
         if name in self._tx_counter:
             self._send(name, self._status_values(), count_drop=False)
-        self._rx_stop.set()
-        if self._rx_thread is not None:
-            self._rx_thread.join(2.0)
         if self.bus is not None:
             self.bus.shutdown()
         self.server.stop()
@@ -280,6 +277,7 @@ class EmulatorCore(CanSide):
                 self._n["catchups_capped"] += 1
                 self._n["ticks_skipped"] += skipped
                 due = self._cap
+            self._drain_rx()
             self._apply_commands()
             self._supervise(now)
             if due > 0:

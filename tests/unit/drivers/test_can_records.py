@@ -1,0 +1,181 @@
+"""drivers/can_records.py: records packed by the kernel are the transport's own, and the compiled intake
+does what FrameIntake.take does, record by record.
+
+References: ``UnixDatagramBus._encode(CanCodec.encode(...))`` for the records (the stamp excepted, which
+the test fixes), and a real :class:`drivers.wire_io.FrameIntake` fed the same frames as ``can.Message``
+for the intake: values, stamps and every counter must agree exactly.
+"""
+from __future__ import annotations
+
+import logging
+import struct
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from drivers.can_codec import CanCodec
+from drivers.can_plan import CanPlan
+from drivers.can_records import RECORD_SIZE, RecordIntake, intake_records, pack_records
+from drivers.can_unix import FRAME
+from drivers.kes_stand_profile import KES_CAN_SIGNALS
+from drivers.stand_profile import A7V_PROFILE, KES_PROFILE
+from drivers.wire_io import INTAKE_COUNTERS, FrameIntake
+
+ROOT = Path(__file__).resolve().parents[3]
+STANDS = {"a7v_zm44_kes": (A7V_PROFILE.signals, None), "kes": (KES_PROFILE.signals, KES_CAN_SIGNALS)}
+_QUIET = logging.getLogger("test_can_records.quiet")
+_QUIET.setLevel(logging.CRITICAL)
+_QUIET.propagate = False
+
+
+def _codec(stem: str) -> CanCodec:
+    specs, contract = STANDS[stem]
+    path = ROOT / "config" / "can" / f"{stem}.dbc"
+    return CanCodec(path, specs) if contract is None else CanCodec(path, specs, required=contract)
+
+
+def _stand_frames(codec: CanCodec) -> dict[str, list[str]]:
+    return {f: codec.frame_signals(f) for f in codec.frames_from("STAND") if codec.cycle_time_s(f)}
+
+
+def _random_values(codec: CanCodec, frame: str, rng: np.random.Generator) -> dict[str, float]:
+    out = {}
+    for name in codec.frame_signals(frame):
+        s = codec.signal(name)
+        out[name] = float(rng.uniform(s.minimum_si, s.maximum_si))
+    return out
+
+
+@pytest.mark.parametrize("stem", sorted(STANDS))
+def test_packed_records_are_the_transports_records_of_cantools_frames(stem):
+    codec = _codec(stem)
+    frames = [f for f in codec.frame_names()]
+    layout = tuple(sorted({n for f in frames for n in codec.frame_signals(f)}))
+    plan = CanPlan(codec, layout)
+    rng = np.random.default_rng(7)
+    stamp = 1234.5678
+    stamp_bits = np.float64(stamp).view(np.int64)
+    for trial in range(200):
+        vec = np.zeros(len(layout))
+        values = {}
+        for f in frames:
+            values.update(_random_values(codec, f, rng))
+        for n, v in values.items():
+            vec[plan.index[n]] = v
+        ks = np.array([plan.frame(f) for f in frames], dtype=np.int64)
+        counters = rng.integers(0, 16, len(frames)).astype(np.int64)
+        out = np.zeros(RECORD_SIZE * len(frames), dtype=np.uint8)
+        codes = np.zeros(len(frames), dtype=np.int64)
+        n = pack_records(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, stamp_bits, out, codes)
+        assert n == RECORD_SIZE * len(frames) and (codes == -1).all()
+        for m, f in enumerate(frames):
+            msg = codec.encode(f, {s: values[s] for s in codec.frame_signals(f)}, counter=int(counters[m]))
+            ref = FRAME.pack(1, 0x01 if msg.is_extended_id else 0, 0, msg.arbitration_id, stamp, len(msg.data),
+                             bytes(msg.data))
+            assert bytes(out[m * RECORD_SIZE:(m + 1) * RECORD_SIZE]) == ref, (f, trial)
+
+
+def _message(codec: CanCodec, frame: str, values: dict[str, float], counter: int) -> can.Message:
+    return codec.encode(frame, values, counter=counter)
+
+
+def _stream(codec: CanCodec, rng: np.random.Generator, n: int) -> list[can.Message]:
+    """Good frames with in-order, repeated and skipped counters, other nodes' frames, unknown ids, wrong
+    lengths, remote frames, and data with raw values outside the DBC range."""
+    stand = list(_stand_frames(codec))
+    others = [f for f in codec.frame_names() if f not in stand]
+    counter = {f: 0 for f in stand}
+    out = []
+    for _ in range(n):
+        kind = rng.choice(["good"] * 6 + ["repeat", "skip", "other", "unknown", "length", "remote", "raw"])
+        f = stand[int(rng.integers(len(stand)))]
+        if kind in ("good", "repeat", "skip"):
+            step = {"good": 1, "repeat": 0, "skip": int(rng.integers(2, 5))}[kind]
+            counter[f] = (counter[f] + step) % codec.counter_modulus(f)
+            out.append(_message(codec, f, _random_values(codec, f, rng), counter[f]))
+        elif kind == "other" and others:
+            g = others[int(rng.integers(len(others)))]
+            out.append(_message(codec, g, _random_values(codec, g, rng), 0))
+        elif kind == "unknown":
+            out.append(can.Message(arbitration_id=0x7EE, is_extended_id=False, data=bytes(8)))
+        elif kind == "length":
+            msg = _message(codec, f, _random_values(codec, f, rng), 0)
+            out.append(can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, data=bytes(msg.data)[:5]))
+        elif kind == "remote":
+            msg = _message(codec, f, _random_values(codec, f, rng), 0)
+            out.append(can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, is_remote_frame=True,
+                                   dlc=len(msg.data)))
+        else:
+            msg = _message(codec, f, _random_values(codec, f, rng), 0)
+            out.append(can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False,
+                                   data=rng.integers(0, 256, len(msg.data)).astype(np.uint8).tobytes()))
+    return out
+
+
+def _record(msg: can.Message) -> bytes:
+    flags = (0x01 if msg.is_extended_id else 0) | (0x02 if msg.is_remote_frame else 0)
+    data = b"" if msg.is_remote_frame else bytes(msg.data)
+    return FRAME.pack(1, flags, 0, msg.arbitration_id, 0.0, msg.dlc if msg.is_remote_frame else len(data), data)
+
+
+@pytest.mark.parametrize("stem", sorted(STANDS))
+def test_the_compiled_intake_takes_what_frame_intake_takes(stem):
+    codec = _codec(stem)
+    frames = _stand_frames(codec)
+    signals = [s for sigs in frames.values() for s in sigs]
+    intake = FrameIntake(codec, frames, signals, logger=_QUIET)
+    plan = CanPlan(codec, tuple(signals))
+    accept = np.zeros(len(plan.frame_names), dtype=np.uint8)
+    for f in frames:
+        accept[plan.frame(f)] = 1
+    ref_v, ref_t = np.full(len(signals), np.nan), np.full(len(signals), -np.inf)
+    ref_c = np.zeros(len(INTAKE_COUNTERS), dtype=np.int64)
+    got_v, got_t = ref_v.copy(), ref_t.copy()
+    got_c = ref_c.copy()
+    last = np.full(len(plan.frame_names), -1, dtype=np.int64)
+    refused = np.zeros(len(plan.signal_names), dtype=np.uint8)
+    status, detail = np.zeros(16, dtype=np.int64), np.zeros(16, dtype=np.int64)
+    rng = np.random.default_rng(11)
+    stream = _stream(codec, rng, 3000)
+    for start in range(0, len(stream), 16):               # batches of up to 16 records, stamped per batch
+        batch = stream[start:start + 16]
+        now = 100.0 + start * 1e-3
+        for msg in batch:
+            intake.take(msg, now, ref_v, ref_t, ref_c)
+        buf = np.frombuffer(b"".join(_record(m) for m in batch), dtype=np.uint8)
+        intake_records(plan.frames, plan.sig_int, plan.sig_real, plan.lookup, accept, buf, len(buf), now,
+                       got_v, got_t, last, got_c, refused, status, detail)
+        np.testing.assert_array_equal(got_v, ref_v)
+        np.testing.assert_array_equal(got_t, ref_t)
+        assert dict(zip(INTAKE_COUNTERS, got_c)) == dict(zip(INTAKE_COUNTERS, ref_c)), start
+    assert ref_c[INTAKE_COUNTERS.index("counter_repeated")] > 0 and ref_c[INTAKE_COUNTERS.index("out_of_range")] > 0
+    assert ref_c[INTAKE_COUNTERS.index("wrong_length")] > 0 and ref_c[INTAKE_COUNTERS.index("unknown_id")] > 0
+
+
+def test_record_intake_warns_with_frame_intakes_words(caplog):
+    codec = _codec("a7v_zm44_kes")
+    frames = _stand_frames(codec)
+    signals = [s for sigs in frames.values() for s in sigs]
+    log = logging.getLogger("test_can_records.intake")
+    intake = RecordIntake(codec, frames, signals, log)
+    good = codec.encode("STAND_Speeds", {"em/speed": 10.0, "kes1/speed": 0.0, "kes2/speed": 0.0}, counter=3)
+    bad_range = codec.encode("STAND_Pressures", {"hst/pressure": 1e5, "a7v/control_pressure": 1e5}, counter=0)
+    raw = bytearray(bad_range.data)
+    raw[0:2] = (65535).to_bytes(2, "little")                 # 654.34 bar raw, the DBC's range ends at 400 bar
+    batch = [good, good, can.Message(arbitration_id=0x7AB, is_extended_id=False, data=bytes(8)),
+             can.Message(arbitration_id=good.arbitration_id, is_extended_id=False, data=bytes(5)),
+             can.Message(arbitration_id=bad_range.arbitration_id, is_extended_id=False, data=bytes(raw))]
+    data = b"".join(_record(m) for m in batch)
+    intake.buf[:len(data)] = np.frombuffer(data, dtype=np.uint8)
+    values, stamps = np.full(len(signals), np.nan), np.full(len(signals), -np.inf)
+    counts = np.zeros(len(INTAKE_COUNTERS), dtype=np.int64)
+    with caplog.at_level(logging.WARNING, logger="test_can_records.intake"):
+        assert intake.take(len(data), 5.0, values, stamps, counts) == 2
+    text = "\n".join(r.getMessage() for r in caplog.records)
+    assert "STAND_Speeds: rolling counter 3 repeated (stale frame): not taken" in text
+    assert "11-bit id 0x7AB is not in a7v_zm44_kes.dbc: dropped" in text
+    assert "5 data bytes" in text or "length" in text
+    assert "hst/pressure = 6.5" in text and "outside the DBC range" in text
+    assert values[signals.index("em/speed")] == pytest.approx(10.0, abs=0.125 * 3.1416 / 30)   # one DBC bit
