@@ -6,11 +6,22 @@ and evaluated once per tick by :func:`evaluate` — in the stepped clock's
 compiled loop and in the wall clock's Python loop alike, so both clocks decide
 a step's end the same way.
 
+Time is reckoned in ticks of the clock's time, not in ticks run: every call
+gets ``elapsed``, the ticks of time since the previous call (1 on the stepped
+clock; 1 + the skipped deadlines on the wall clock, ``dt_actual = elapsed dt``).
+
 ``rate(x)`` is the time derivative estimated by a first-order filtered
-difference, ``r += dt / (tau + dt) * ((x - x_prev) / dt - r)`` with
-tau = :data:`RATE_TAU_S`; a rate term is false on the first tick of a step
-(no previous sample yet).  A term with ``for T`` must hold on
-``round(T / dt)`` consecutive ticks.
+difference over the time that passed, ``h = elapsed dt``,
+``r += h / (tau + h) * ((x - x_prev) / h - r)`` with tau = :data:`RATE_TAU_S`;
+a rate term is false on the first tick of a step (no previous sample yet).
+
+A term with ``for T`` must hold for ``H = max(1, round(T / dt))`` ticks of time:
+its hold counter is 1 on the first sample where the comparison is true and
+grows by ``elapsed`` on every further true sample (ticks weighted by the time
+they stand for, integers, so no rounding drifts), i.e. it is the time since the
+first true sample plus that sample's tick; a false sample resets it.  With
+``elapsed`` 1 this is ``H`` consecutive true ticks, bit for bit the counting of
+the stepped loops.  A gap counts as held only between two true samples.
 """
 from __future__ import annotations
 
@@ -36,9 +47,9 @@ class LoweredCondition:
     fn: np.ndarray        # int64, FN_*
     op: np.ndarray        # int64, OP_*
     thr: np.ndarray       # float64, SI threshold
-    hold: np.ndarray      # int64, ticks the comparison must hold
+    hold: np.ndarray      # int64, ticks of time the comparison must hold
     join_or: bool
-    held: np.ndarray      # int64 state
+    held: np.ndarray      # int64 state: ticks of time held (see the module docstring)
     rate: np.ndarray      # float64 state
     prev: np.ndarray      # float64 state
     seen: np.ndarray      # int64 state: samples seen
@@ -72,15 +83,17 @@ def lower(condition, columns: Mapping[str, int], dt: float) -> LoweredCondition:
 
 
 @njit(cache=True, error_model="numpy")
-def evaluate(row, dt, col, fn, op, thr, hold, join_or, held, rate, prev, seen):
+def evaluate(row, dt, col, fn, op, thr, hold, join_or, held, rate, prev, seen, elapsed=1):
     """Update the condition state with one tick's ``row`` and return whether it holds.
 
-    An empty condition (no terms) never holds.
+    ``dt`` is the clock's tick [s], ``elapsed`` the ticks of time since the previous
+    call (>= 1; default 1: the stepped loops).  An empty condition (no terms) never holds.
     """
     n = col.shape[0]
     if n == 0:
         return False
-    alpha = dt / (RATE_TAU_S + dt)
+    h = dt * elapsed
+    alpha = h / (RATE_TAU_S + h)
     result = not join_or
     for i in range(n):
         x = row[col[i]]
@@ -94,9 +107,9 @@ def evaluate(row, dt, col, fn, op, thr, hold, join_or, held, rate, prev, seen):
                 valid = False
                 rate[i] = 0.0
             elif seen[i] == 1:
-                rate[i] = (x - prev[i]) / dt
+                rate[i] = (x - prev[i]) / h
             else:
-                rate[i] += alpha * ((x - prev[i]) / dt - rate[i])
+                rate[i] += alpha * ((x - prev[i]) / h - rate[i])
             val = rate[i] if fn[i] == FN_RATE else abs(rate[i])
         prev[i] = x
         seen[i] += 1
@@ -112,7 +125,7 @@ def evaluate(row, dt, col, fn, op, thr, hold, join_or, held, rate, prev, seen):
             else:
                 ok = val >= thr[i]
         if ok:
-            held[i] += 1
+            held[i] = held[i] + elapsed if held[i] > 0 else 1
         else:
             held[i] = 0
         term = held[i] >= hold[i]

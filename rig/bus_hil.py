@@ -88,6 +88,10 @@ SECTION = "bus_in_the_loop"
 W_SET_MIN = 1.0
 #: lowest relief valve setting the coupling commands [Pa]
 P_RELIEF_MIN = 1e5
+#: longest step of the bus models [s of bus time]: the bus scenarios' own tick (config/cyclograms/bus_*.yaml,
+#: dt 10 ms), at which the midpoint integration of models/bus_driveline.py is run and checked; a longer
+#: gap between stand ticks (skipped deadlines) is integrated in equal substeps no longer than this
+BUS_STEP_MAX_S = 0.01
 _MODES = {"idle": kern.MODE_IDLE, "I": kern.MODE_I, "III": kern.MODE_III}
 def _driven(mode: int, regime: int) -> tuple[str, ...]:
     """The commands the coupling drives in a step (a mapped step must not set them itself): the EM
@@ -347,7 +351,11 @@ class BusCoupling:
             st[kern.S_ICE_ON], st[kern.S_W_ICE] = ice_on, w_ice
 
     def tick(self, t: float, m, commands: dict[str, float], out: np.ndarray) -> None:
-        """One stand tick: scale the measurement, step both bus models, command the EM, fill ``out``."""
+        """One stand tick: scale the measurement, step both bus models, command the EM, fill ``out``.
+
+        The bus models advance by the stand time since the previous tick, ``t - t_prev`` (the run's time:
+        on the wall clock deadlines, skipped ones included), scaled to bus time, in substeps of at most
+        :data:`BUS_STEP_MAX_S`; the coupled model starts it from the measured state."""
         if self.phase is None:
             out[:] = np.nan
             out[len(_SIGS_MEAS) - 1] = 0.0
@@ -358,17 +366,19 @@ class BusCoupling:
             self._pending_regime = 0
         mode, a_dem, _kes, _regime = self.phase
         dt_stand = self.dt
-        if self._t_prev is not None and 0.0 < t - self._t_prev < 100.0 * self.dt:
-            dt_stand = t - self._t_prev            # skipped deadlines are integrated too
+        if self._t_prev is not None and t - self._t_prev > 0.0:
+            dt_stand = t - self._t_prev            # the time since the last tick: skipped deadlines too
         self._t_prev = t
-        dt_bus = dt_stand / self._lam()
+        n_sub = max(1, math.ceil(dt_stand / self._lam() / BUS_STEP_MAX_S - 1e-9))
+        dt_bus = dt_stand / self._lam() / n_sub    # (one step, as before, on every 1 ms tick)
         v, wk, dp, wi = self.scaled(m)
         self.inp[kern.U_MODE], self.inp[kern.U_A_DEM] = mode, a_dem
         self.inp[kern.U_ICE_REQUEST] = 1.0 if self.coup[kern.S_ICE_ON] > 0.5 or mode == kern.MODE_I else 0.0
-        kern.bus_tick(self.pred, self.inp, self.params, dt_bus, self.pred_out)
         self.coup[kern.S_V], self.coup[kern.S_W_KES] = v, wk
-        kern.bus_tick(self.coup, self.inp, self.params, dt_bus, self.coup_out)
-        self.t_bus += dt_bus
+        for _ in range(n_sub):
+            kern.bus_tick(self.pred, self.inp, self.params, dt_bus, self.pred_out)
+            kern.bus_tick(self.coup, self.inp, self.params, dt_bus, self.coup_out)
+            self.t_bus += dt_bus
         driven = _driven(mode, self.regime)
         for name in driven:
             self._saved.setdefault(name, commands.get(name, 0.0))

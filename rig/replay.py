@@ -5,8 +5,10 @@ files and their sha256, git revision, packages): ``rig simulate`` -> :func:`rig.
 ``rig run --fast`` -> :func:`rig.run_setup.run_command` (the logged command line read back by
 the current parser); ``run.kind: bus`` -> :func:`rig.bus_simulate.simulate_bus`.  A wall-clock
 log (emulated or lab stand) cannot be bit-exact: :class:`drivers.model_stand.ModelStand`, from its
-initial state, is driven by the log's own ``/commands`` row by row, advanced by the plant time its
-``/timing`` implies (lateness, deadlines skipped after overruns), and compared within tolerance.
+initial state, is driven by the log's own ``/commands`` row by row, advanced by the plant time from
+the log's ``t`` (the tick's deadline: skipped deadlines are gaps in it) and its ``/timing`` lateness,
+and compared within tolerance; in a log written before ``t`` was the deadline (no ``run.t_axis``,
+``t`` counts the ticks run) the skipped deadlines are inferred from ``/timing``.
 
 Bit-exact (every signal and ``t`` ``np.array_equal``, same rows): the same.  Else, with the log's
 own inputs (sha256 of every file, git revision of a clean tree, packages, Python): diverged; with
@@ -202,8 +204,8 @@ def replay_stepped(kind: str, log: LogData, files: dict[str, str], out: Path) ->
 
 
 def _plant_periods(log: LogData, n: int, dt: float) -> np.ndarray:
-    """How many plant ticks a wall-clock stand ran before each of the log's first ``n`` reads: one, plus the
-    tick's lateness and the deadlines the loop skipped before it (from ``/timing``)."""
+    """How many plant ticks a wall-clock stand ran before each of the log's first ``n`` reads: up to the
+    read's deadline (its ``t``, skipped deadlines included) plus the tick's lateness (from ``/timing``)."""
     run, timing = log.metadata["run"], log.channels.get("/timing")
     late, missed = np.zeros(n), np.zeros(n)
     if timing is not None and len(timing) >= n and "timing/lateness_us" in timing.signals:
@@ -211,8 +213,11 @@ def _plant_periods(log: LogData, n: int, dt: float) -> np.ndarray:
         work = np.nan_to_num(timing["timing/work_us"][:n]) * 1e-6 if "timing/work_us" in timing.signals else 0.0
         if run.get("overrun_policy", "skip").startswith("skip"):    # WallClock.done() skips these deadlines
             missed = np.floor((late + work) / dt)
-    # plant ticks at the k-th read: k + 1, the tick's lateness, the deadlines skipped before it
-    plant = np.round(np.arange(1, n + 1) + late / dt + np.concatenate([[0.0], np.cumsum(missed)[:-1]]))
+    # plant ticks at the k-th read: its deadline k dt (skipped ones included) and the tick's lateness
+    if str(run.get("t_axis", "")).startswith("deadlines"):          # t = k dt: the gaps are the skipped deadlines
+        plant = np.round(np.round(log.channels["/measurements"].t[:n] / dt) + late / dt)
+    else:                   # older logs: t counted the ticks run (k + 1), the skipped deadlines are inferred
+        plant = np.round(np.arange(1, n + 1) + late / dt + np.concatenate([[0.0], np.cumsum(missed)[:-1]]))
     return np.maximum(np.diff(np.concatenate([[0], plant.astype(np.int64)])), 0)
 
 

@@ -20,6 +20,16 @@ Step semantics are those of ``rig simulate`` (``rig/simulate.py``): ``set``
 applies its targets at the step start, ``ramp`` moves them linearly, the step
 ends on its ``until`` condition (evaluated by the same kernel as the stepped
 loop), its duration or its timeout.
+
+Time is the clock's: on the wall clock a tick's time is its deadline (``k dt``,
+skipped deadlines included, so they are gaps in the log's ``t``) and every tick
+knows the time since the previous one (``elapsed dt``): the stand's read, the
+step's duration, ramp and timeout, the condition's holds and rates and the
+coupling all go by it (:class:`_StepState`, ``realtime/condition_kernel.py``).
+On the stepped clock every tick is one ``dt``.  ``timing/wall_s`` is the wall
+time since the loop started at the start of each tick (wall clock: from its
+start, so ``wall_s - t`` is the tick's lateness; stepped: measured from the
+loop's start).
 """
 from __future__ import annotations
 
@@ -48,6 +58,8 @@ from rig.supervisor import LEVELS, Supervisor
 #: measured over 1 min on the emulated rig, ticks later than 1 ms fell from
 #: ~100/min to ~19/min with 0.2 ms; 0.05 ms did no better
 SWITCH_INTERVAL_S = 2e-4
+#: a wall-clock log's ``run.t_axis``: ``t`` is the tick's deadline, ``k dt`` (rig/replay.py reads it)
+T_AXIS_DEADLINES = "deadlines: t = k dt, a skipped deadline is a gap in t"
 
 
 @dataclass
@@ -68,11 +80,20 @@ class RunResult:
 
 
 class _StepState:
-    """One step in progress: its targets, ramps, condition and tick budget."""
+    """One step in progress: its targets, ramps, condition and time budget.
 
-    def __init__(self, step: Step, commands: dict[str, float], dt: float, columns: dict[str, int]):
+    Times are whole ticks of the clock's time (``k dt``; on the wall clock the
+    deadlines', skipped ones included), counted from the step's start ``k0``:
+    the step ends on the first tick at or past ``round(duration / dt)`` ticks
+    (timeout likewise), the condition is checked after ``round(min_duration /
+    dt)``, a ramp's fraction is ``(k - k0) / round(duration / dt)``, clipped
+    to 1.  On the stepped clock (one tick of time per tick run) these are the
+    tick counts of ``rig simulate``.
+    """
+
+    def __init__(self, step: Step, commands: dict[str, float], dt: float, columns: dict[str, int], k0: int = 0):
         self.step = step
-        self.tick = 0
+        self.k0 = k0
         ticks = lambda s: max(0, int(round((s or 0.0) / dt)))
         self.ramp_ticks = 0
         self.ramp: dict[str, tuple[float, float]] = {}
@@ -90,21 +111,23 @@ class _StepState:
             self.first_check = min(self.limit, ticks(step.min_duration_s))
             self.cond = lower(step.until, columns, dt)
 
-    def before_tick(self, commands: dict[str, float]) -> None:
-        """Commands of the coming tick (ramps move one tick further)."""
+    def before_tick(self, commands: dict[str, float], k: int) -> None:
+        """Commands of the coming tick, whose time is ``k`` ticks (ramps: the fraction at its end)."""
         if self.ramp:
-            a = min(1.0, (self.tick + 1) / self.ramp_ticks)
+            a = min(1.0, (k - self.k0) / self.ramp_ticks)
             for n, (v0, v1) in self.ramp.items():
                 commands[n] = v0 + (v1 - v0) * a
 
-    def finished(self, row: np.ndarray, dt: float) -> str | None:
-        """After the tick's row is known: "condition", "duration", "timeout" or None."""
-        self.tick += 1
+    def finished(self, row: np.ndarray, dt: float, k: int, elapsed: int = 1) -> str | None:
+        """After the tick of time ``k`` ticks (``elapsed`` ticks after the previous one) and its row:
+        "condition", "duration", "timeout" or None."""
+        e = k - self.k0
         c = self.cond
-        if c is not None and self.tick > self.first_check:
-            if evaluate(row, dt, c.col, c.fn, c.op, c.thr, c.hold, c.join_or, c.held, c.rate, c.prev, c.seen):
+        if c is not None and e > self.first_check:
+            if evaluate(row, dt, c.col, c.fn, c.op, c.thr, c.hold, c.join_or, c.held, c.rate, c.prev, c.seen,
+                        elapsed):
                 return "condition"
-        if self.tick >= self.limit:
+        if e >= self.limit:
             if c is None or self.step.duration_s is not None:
                 return "duration"
             return "timeout"
@@ -130,7 +153,7 @@ def _warm_up_kernels(width: int) -> None:
     """Load the compiled condition kernel now: its first call costs 0.1-0.3 s."""
     z = np.zeros(1, dtype=np.int64)
     evaluate(np.zeros(width), 1e-3, z, z, z, np.zeros(1), z + 1, False, z.copy(), np.zeros(1),
-             np.zeros(1), z.copy())
+             np.zeros(1), z.copy(), 1)
 
 
 def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock: str = "wall", dt: float = 1e-3,
@@ -191,6 +214,8 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
                  "overrun_policy": f"{pol.mode}, abort after {pol.max_consecutive or 'never'}",
                  "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                  "command": " ".join(sys.argv), "log_precision": log_precision or "default"}
+    if clock == "wall":                       # for rig replay: older wall-clock logs counted only the ticks run
+        md["run"]["t_axis"] = T_AXIS_DEADLINES
     if coupling is not None:
         md["bus_in_the_loop"] = coupling.metadata()
     log = (LogProcess(out, specs, width, md, live=live, precision=log_precision).start() if out is not None
@@ -222,18 +247,21 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
         stand.activate()
         if clock == "wall":
             ck.start()
+        loop0_ns = time.perf_counter_ns()     # the stepped clock's timing/wall_s is measured from here
         for step in cyc.steps:
-            st = _StepState(step, commands, dt, columns)
             t_start = ck.now
+            st = _StepState(step, commands, dt, columns, round(t_start / dt))
             log.event(t_start, "step_start", step.name, {"index": float(step.index), "line": float(step.line)})
             if coupling is not None:
                 coupling.step_start(step, t_start, commands)
             end = "duration" if st.limit == 0 and st.cond is None else None
             while end is None:
-                st.before_tick(commands)
+                k, elapsed = ck.next_tick, ck.elapsed      # the tick's time k dt, elapsed dt after the last one
+                st.before_tick(commands, k)
                 late_ns = ck.wait() if clock == "wall" else 0
                 t0 = time.perf_counter_ns()
-                m = stand.read(ck.now, dt)
+                wall_s = ck.wall_s if clock == "wall" else (t0 - loop0_ns) * 1e-9
+                m = stand.read(ck.now, elapsed * dt)      # the stand ran for the time that passed
                 if coupling is not None:
                     coupling.tick(ck.now, m, commands, coupled)
                 out = commands
@@ -256,11 +284,11 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
                 row[0] = ck.now
                 row[1:1 + n_m] = m.table.values
                 row[1 + n_m:1 + n_m + n_c] = [out[n] for n in cmds]
-                end = st.finished(row, dt)
+                end = st.finished(row, dt, k, elapsed)
                 if stop_at_s is not None and ck.now >= stop_at_s - 1e-9:
                     end, res.reason = "stopped", f"stopped at {ck.now:.3f} s"
                 work_us = (time.perf_counter_ns() - t0) * 1e-3
-                row[1 + n_m + n_c:n_timing] = (late_ns * 1e-3, work_us, 1.0 if late_ns > dt * 1e9 else 0.0)
+                row[1 + n_m + n_c:n_timing] = (late_ns * 1e-3, work_us, 1.0 if late_ns > dt * 1e9 else 0.0, wall_s)
                 if late_ns > dt * 1e9:
                     res.late_ticks += 1
                 if not log.push(row):
@@ -273,7 +301,7 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
                 break
             if end == "trip":
                 _safe_stop(stand, ck, clock, dt, log, row, n_m, cmds, res, progress, safe_wait_max_s,
-                           _safe_speed(stand_config), safe_policy)
+                           _safe_speed(stand_config), safe_policy, loop0_ns)
                 break
             if end == "timeout" and step.on_timeout == "fail":
                 res.ok, res.reason = False, f"step '{step.name}' (line {step.line}) timed out"
@@ -314,9 +342,11 @@ def _safe_speed(cfg) -> float:
 
 def _safe_stop(stand: Stand, ck, clock: str, dt: float, log: LogProcess, row: np.ndarray, n_m: int,
                cmds: tuple[str, ...], res: RunResult, progress, wait_max_s: float, safe_w: float,
-               policy=None) -> None:
+               policy=None, loop0_ns: int = 0) -> None:
     """The safe state, then tick on (read and log) until the flywheels are below ``safe_w``; ``policy``
-    (optional) changes safe-state commands every tick (see :func:`run_cyclogram`)."""
+    (optional) changes safe-state commands every tick (see :func:`run_cyclogram`).  The wait is on the
+    clock's time (the wall clock's: deadlines, skipped ones included); ``loop0_ns`` is where the stepped
+    clock's ``timing/wall_s`` counts from."""
     stand.deactivate()                        # the stand's safe state (A7V: displacement minimum, relief
     safe = {n: stand.safe_commands.get(n, row[1 + n_m + i]) for i, n in enumerate(cmds)}   # vented, EM off)
     if "rig/heartbeat" in safe:
@@ -327,9 +357,11 @@ def _safe_stop(stand: Stand, ck, clock: str, dt: float, log: LogProcess, row: np
               {"safe_speed_rad_s": safe_w})
     reason = None
     while True:
+        elapsed = ck.elapsed
         late_ns = ck.wait() if clock == "wall" else 0
         t_work = time.perf_counter_ns()
-        m = stand.read(ck.now, dt)
+        wall_s = ck.wall_s if clock == "wall" else (t_work - loop0_ns) * 1e-9
+        m = stand.read(ck.now, elapsed * dt)
         if policy is not None:
             held = policy.commands(m, dt)
             stand.hold_safe(held)
@@ -344,9 +376,10 @@ def _safe_stop(stand: Stand, ck, clock: str, dt: float, log: LogProcess, row: np
         row[0] = ck.now
         row[1:1 + n_m] = m.table.values
         row[1 + n_m:1 + n_m + len(cmds)] = [safe[n] for n in cmds]
-        row[1 + n_m + len(cmds):1 + n_m + len(cmds) + 3] = (late_ns * 1e-3, (time.perf_counter_ns() - t_work) * 1e-3,
-                                                           1.0 if late_ns > dt * 1e9 else 0.0)
-        row[1 + n_m + len(cmds) + 3:] = np.nan      # no coupling during the safe stop
+        c_t = 1 + n_m + len(cmds)
+        row[c_t:c_t + len(TIMING_SIGNALS)] = (late_ns * 1e-3, (time.perf_counter_ns() - t_work) * 1e-3,
+                                             1.0 if late_ns > dt * 1e9 else 0.0, wall_s)
+        row[c_t + len(TIMING_SIGNALS):] = np.nan    # no coupling during the safe stop
         log.push(row)
         ok, speeds = wait_speeds(m, safe_w)
         stale = [n for n in speeds if not m.age(n) <= 0.5]

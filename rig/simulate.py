@@ -150,7 +150,7 @@ def channel_specs() -> list[ChannelSpec]:
 
 
 ROW_WIDTH = len(COLUMNS) + len(TIMING_SIGNALS)
-C_WORK = len(COLUMNS) + 1
+C_TIMING = len(COLUMNS)
 
 
 def simulate(cyclogram_path: str | Path, out: str | Path, *, stand_config: str | Path | None = None,
@@ -252,7 +252,7 @@ def _run_ticks(n: int, cond, model: StandModel, clock: SteppedClock, buf: np.nda
         k_max = min(left, len(buf))
         timer.start()
         k, fired = model.advance(k_max, buf, cond)
-        buf[:k, C_WORK] = timer.stop(buf[:k, 0]).values[:, 1]
+        buf[:k, C_TIMING:C_TIMING + len(TIMING_SIGNALS)] = timer.stop(buf[:k, 0]).values
         log.push_block_wait(buf[:k])
         clock.advance(k)
         left -= k

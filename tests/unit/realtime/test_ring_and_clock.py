@@ -92,7 +92,8 @@ def test_wall_clock_counts_ticks_and_never_reports_negative_lateness():
     for _ in range(200):
         late.append(clock.wait())
         clock.done()
-    assert clock.ticks == 200 and clock.now == pytest.approx(0.2)
+    # a tick's time is its deadline: skipped deadlines (a host stall) count too
+    assert clock.ticks == 200 and clock.now == pytest.approx((clock.ticks + clock.skipped) * 1e-3)
     assert min(late) >= 0
 
 
