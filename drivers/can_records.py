@@ -30,7 +30,7 @@ import numpy as np
 from numba import njit
 
 from drivers.can_plan import (F_CNT_LENGTH, F_EXTENDED, F_FIRST, F_COUNT, F_ID, F_LENGTH, F_MODULUS, PACK_OK,
-                              S_INDEX, WRONG_LENGTH, _counter, find_frame, pack_frame, unpack_frame)
+                              S_INDEX, WRONG_LENGTH, _counter, _f64_bits, find_frame, pack_frame, unpack_frame)
 from drivers.can_unix import FRAME
 
 __all__ = ["pack_records", "intake_records", "RECORD_SIZE"]
@@ -58,13 +58,14 @@ def _get_u32(buf, off):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def pack_records(frames, sig_int, sig_real, ks, cmd_si, counters, stamp_bits, out, codes):
+def pack_records(frames, sig_int, sig_real, ks, cmd_si, counters, stamp, out, codes):
     """Frames ``ks[m]`` of ``cmd_si`` [SI] with ``counters[m]`` as records back to back in ``out`` (uint8).
 
-    ``stamp_bits`` is the send time (``time.time()``) as the int64 bits of its float64 (the record's
-    little-endian stamp).  ``codes[m]`` is :func:`drivers.can_plan.pack_frame`'s result; a frame that
-    does not pack takes no record.  Returns the bytes written.
+    ``stamp`` is the send time [s, ``time.time()``], the record's little-endian float64.  ``codes[m]``
+    is :func:`drivers.can_plan.pack_frame`'s result; a frame that does not pack takes no record.
+    Returns the bytes written.
     """
+    stamp_bits = _f64_bits(np.float64(stamp))
     off = 0
     for m in range(ks.shape[0]):
         k = ks[m]

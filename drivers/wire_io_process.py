@@ -28,7 +28,7 @@ previous consistent snapshot (counted in ``torn_reads``): the ages then grow,
 which is the truth.  ``time.monotonic()`` is CLOCK_MONOTONIC, one clock for
 every process of the machine, so the child's stamps are ages in the loop.
 
-Liveness: the child stamps ``meta[ALIVE]`` every millisecond; a stamp older
+Liveness: the child stamps ``meta[ALIVE]`` every 5 ms; a stamp older
 than ``DEAD_S`` with the process gone, or a child that reports a failure
 (CAN receive error, bus that cannot be opened), is :meth:`ProcessIO.error`,
 which WireStand treats as a trip.  The child exits when asked, when its
@@ -37,7 +37,7 @@ parent dies, and ignores SIGINT (the parent shuts it down).
 Modbus writes go through the mailbox: the loop checks and encodes the value
 (unknown, read-only and out-of-range signals raise at once, as with the
 in-process poller), stores it and bumps the sequence number; the child's
-service thread (1 ms) hands it to its poller.
+service thread (every 5 ms) hands it to its poller.
 
 Bad input (see :mod:`drivers.wire_io` for the reaction to each kind) is
 judged in the child: frames by :class:`~drivers.wire_io.FrameIntake` (its
@@ -70,6 +70,7 @@ from multiprocessing import shared_memory
 from typing import Any, Iterable
 
 import numpy as np
+from numba import njit
 
 from drivers.modbus_map import RegisterMap
 from drivers.wire_io import INTAKE_COUNTERS
@@ -85,7 +86,7 @@ log = logging.getLogger(__name__)
 
 SPIN_S = 50e-6            # longest wait of a snapshot for a consistent table [s]
 DEAD_S = 1.0              # alive stamp older than this: look whether the child still exists [s]
-SERVICE_PERIOD_S = 0.001  # child: Modbus table copy, mailbox, alive stamp [s]
+SERVICE_PERIOD_S = 0.005  # child: Modbus table copy, mailbox, alive stamp [s] (the poll period is 20 ms)
 STATS_PERIOD_S = 0.2      # child: poller statistics as JSON [s]
 #: counters of the receive bus (rig_unix names; -1 where the interface has none)
 BUS_COUNTERS = ("sent", "delivered", "dropped_full", "dropped_peers_gone", "waits", "stale_removed",
@@ -98,6 +99,14 @@ _META = 4
 _ALIVE = 0
 _ERR_BYTES = 512
 _STATS_BYTES = 8192
+
+
+@njit(cache=True, _nrt=False)
+def _copy2(src_a, src_b, dst_a, dst_b):
+    """``dst_a[:] = src_a; dst_b[:] = src_b`` in one call (two np.copyto cost four times as much)."""
+    for i in range(src_a.shape[0]):
+        dst_a[i] = src_a[i]
+        dst_b[i] = src_b[i]
 
 
 @dataclass(frozen=True)
@@ -293,18 +302,21 @@ class ProcessIO:
 
     def snapshot(self, values: np.ndarray, stamps: np.ndarray) -> None:
         v = self._v
-        tmp_v, tmp_t = self._last_v, self._last_t
-
-        def copy() -> None:
-            np.copyto(values, v.can_v)
-            np.copyto(stamps, v.can_t)
-
-        if self._consistent(_SEQ_CAN, copy):
-            np.copyto(tmp_v, values)
-            np.copyto(tmp_t, stamps)
-        else:
-            np.copyto(values, tmp_v)
-            np.copyto(stamps, tmp_t)
+        hdr = v.hdr
+        end = None
+        while True:
+            s1 = int(hdr[_SEQ_CAN])         # the sequence words are read here, not in the kernel:
+            if not s1 & 1:                  # a compiler may not assume the table changes under it
+                _copy2(v.can_v, v.can_t, values, stamps)
+                if int(hdr[_SEQ_CAN]) == s1:
+                    _copy2(values, stamps, self._last_v, self._last_t)
+                    return
+            if end is None:
+                end = time.perf_counter() + SPIN_S
+            elif time.perf_counter() > end:
+                self.torn_reads += 1
+                _copy2(self._last_v, self._last_t, values, stamps)
+                return
 
     def _mb_positions(self, names: tuple[str, ...]) -> np.ndarray:
         pos = self._mb_pos_cache.get(names)

@@ -115,6 +115,7 @@ from typing import Any, Iterable, Mapping
 
 import can
 import numpy as np
+from numba import njit
 
 from drivers.can_codec import CanCodec
 from drivers.can_plan import PACK_OK, CanPlan
@@ -140,13 +141,34 @@ _LATCHED_STATES = {3: "SafeStop", 4: "Fault"}
 PROCESS_IO_INTERFACES = ("rig_unix", "socketcan")
 
 
+#: ``rig_unix`` options of a 1 kHz node: the channel directory is looked at every 50 ms, not every send
+RIG_UNIX_TICK_KWARGS = {"rescan_s": 0.05}
+
+
 def _send_only_kwargs(interface: str) -> dict[str, Any]:
     """python-can options that make a bus send only (nothing queued for it, nothing dropped on its account)."""
     if interface == "rig_unix":
-        return {"receive": False}
+        return {"receive": False, **RIG_UNIX_TICK_KWARGS}
     # socketcan: a kernel filter no frame passes (an extended id nobody uses)
     return {"can_filters": [{"can_id": 0x1FFFFFFF, "can_mask": 0x1FFFFFFF, "extended": True}],
             "receive_own_messages": False}
+
+
+@njit(cache=True, _nrt=False)
+def _assemble(can_v, can_t, can_pos, mb_v, mb_a, mb_idx, now, values, ages):
+    """The tick's table from the CAN snapshot (values, arrival stamps [s]) and the Modbus values and ages;
+    returns the largest finite age [s] (0 if none)."""
+    for k in range(can_pos.shape[0]):
+        values[can_pos[k]] = can_v[k]
+        ages[can_pos[k]] = now - can_t[k]
+    for k in range(mb_idx.shape[0]):
+        values[mb_idx[k]] = mb_v[k]
+        ages[mb_idx[k]] = mb_a[k]
+    worst = 0.0
+    for i in range(ages.shape[0]):
+        if ages[i] > worst and ages[i] < np.inf:
+            worst = ages[i]
+    return worst
 
 
 class WireStand(Stand):
@@ -231,6 +253,7 @@ class WireStand(Stand):
         # the measurement table the tick sees
         self._table = SignalTable(self.measured)
         self._ages = np.full(len(self.measured), math.inf)
+        self._measurements = Measurements(self._table, self._ages)     # filled in place by every read
         self._can_pos = np.array([self._table.index[n] for n in self.can_measured], dtype=np.int64)
         self._mb_names = tuple(self.modbus_measured)
         self._mb_idx = np.array([self._table.index[n] for n in self._mb_names], dtype=np.int64)
@@ -240,6 +263,8 @@ class WireStand(Stand):
         self._can_index = {n: i for i, n in enumerate(self.can_measured)}
         self._rx_snap_v = np.full(len(self.can_measured), math.nan)
         self._rx_snap_t = np.full(len(self.can_measured), -math.inf)
+        _assemble(self._rx_snap_v, self._rx_snap_t, self._can_pos, self._mb_v, self._mb_a, self._mb_idx, 0.0,
+                  self._table.values, self._ages)                         # load the kernel now, not in a tick
         self._n: Counter[str] = Counter()
         self._bus: can.BusABC | None = None
         self._io: WireIO | None = None
@@ -267,9 +292,10 @@ class WireStand(Stand):
         self._tx_counters = np.zeros(2, dtype=np.int64)
         self._tx_codes = np.zeros(2, dtype=np.int64)
         self._tx_buf = np.zeros(2 * RECORD_SIZE, dtype=np.uint8)
+        self._tx_views = {n: (self._tx_ks[:n], self._tx_counters[:n], self._tx_codes[:n]) for n in (0, 1, 2)}
         self._tx_records = False
         p = self._tx_plan                       # load the kernel now: its first call costs 0.1-0.3 s
-        pack_records(p.frames, p.sig_int, p.sig_real, self._tx_ks[:0], self._tx_vec, self._tx_counters[:0], 0,
+        pack_records(p.frames, p.sig_int, p.sig_real, self._tx_ks[:0], self._tx_vec, self._tx_counters[:0], 0.0,
                      self._tx_buf, self._tx_codes[:0])
 
     # ------------------------------------------------------------------ lifecycle
@@ -396,18 +422,13 @@ class WireStand(Stand):
     def _read(self, t: float, period: float) -> Measurements:
         self._check_rx()
         self._io.snapshot(self._rx_snap_v, self._rx_snap_t)
-        now = time.monotonic()
-        vals, ages = self._table.values, self._ages
-        vals[self._can_pos] = self._rx_snap_v
-        ages[self._can_pos] = now - self._rx_snap_t
         if self._mb_names:
             self._io.mb_latest_into(self._mb_names, self._mb_v, self._mb_a)
-            vals[self._mb_idx] = self._mb_v
-            ages[self._mb_idx] = self._mb_a
-        finite = ages[np.isfinite(ages)]
-        if finite.size:
-            self._worst_age = max(self._worst_age, float(finite.max()))
-        return Measurements(self._table, ages)
+        worst = _assemble(self._rx_snap_v, self._rx_snap_t, self._can_pos, self._mb_v, self._mb_a, self._mb_idx,
+                          time.monotonic(), self._table.values, self._ages)
+        if worst > self._worst_age:
+            self._worst_age = worst
+        return self._measurements
 
     def _write(self, t: float, period: float, commands: Mapping[str, float]) -> None:
         self._check_rx()
@@ -451,9 +472,9 @@ class WireStand(Stand):
             self._tx_ks[m] = self._tx_k[frame]
             self._tx_counters[m] = self._tx_counter[frame]
             self._tx_counter[frame] += 1
-        stamp = np.float64(time.time()).view(np.int64)
-        size = pack_records(plan.frames, plan.sig_int, plan.sig_real, self._tx_ks[:n], vec, self._tx_counters[:n],
-                            stamp, self._tx_buf, self._tx_codes[:n])
+        ks, counters, codes = self._tx_views[n]
+        size = pack_records(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, time.time(), self._tx_buf,
+                            codes)
         if size != n * RECORD_SIZE:
             j = int(next(c for c in self._tx_codes[:n] if c != PACK_OK))
             name = plan.signal_names[j] if j >= 0 else "?"

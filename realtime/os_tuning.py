@@ -129,6 +129,10 @@ def tune(*, cpu: int | None = None, fifo_priority: int = 0, lock_memory: bool = 
         except (OSError, AttributeError) as exc:
             t._sched = None
             t.skipped["sched_fifo"] = str(exc)
+    if set_timer_slack(TIMER_SLACK_NS):
+        t.applied.append(f"timer_slack:{TIMER_SLACK_NS}ns")
+    else:
+        t.skipped["timer_slack"] = "prctl(PR_SET_TIMERSLACK) not available"
     if lock_memory:
         libc_name = ctypes.util.find_library("c")
         try:
@@ -139,6 +143,22 @@ def tune(*, cpu: int | None = None, fifo_priority: int = 0, lock_memory: bool = 
         except OSError as exc:
             t.skipped["mlockall"] = str(exc)
     return t
+
+
+#: timer slack of a real-time thread [ns]: Linux lets a normal thread's sleep end up to 50 µs late
+#: (its default slack) so that wake-ups can be merged; the loop and the emulator sleep to their deadline
+#: instead of spinning for it (a 200 µs spin per 1 ms tick was a fifth of a core)
+TIMER_SLACK_NS = 1000
+_PR_SET_TIMERSLACK = 29
+
+
+def set_timer_slack(ns: int) -> bool:
+    """Set the calling thread's timer slack (``prctl(PR_SET_TIMERSLACK)``); False where not available."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        return libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(int(ns)), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 def restore(t: Tuning) -> None:

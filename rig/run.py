@@ -58,6 +58,8 @@ from rig.supervisor import LEVELS, Supervisor
 #: measured over 1 min on the emulated rig, ticks later than 1 ms fell from
 #: ~100/min to ~19/min with 0.2 ms; 0.05 ms did no better
 SWITCH_INTERVAL_S = 2e-4
+#: spin before each deadline with SCHED_FIFO [µs] (FIELD_NOTES: p50 lateness ~0.2 µs at 1 kHz)
+SPIN_US = 200.0
 #: a wall-clock log's ``run.t_axis``: ``t`` is the tick's deadline, ``k dt`` (rig/replay.py reads it)
 T_AXIS_DEADLINES = "deadlines: t = k dt, a skipped deadline is a gap in t"
 
@@ -226,7 +228,10 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
     commands.update(cyc.initial)
     row = np.zeros(width)
     coupled = row[n_timing:]
-    ck = WallClock(dt, overrun) if clock == "wall" else SteppedClock(dt)
+    # sleep then spin only where SCHED_FIFO makes the wake-up prompt; elsewhere the scheduler decides
+    # when the loop runs again anyway, and sleeping to the deadline (1 µs timer slack) saves the spin
+    spin_us = SPIN_US if fifo_priority > 0 else 0.0
+    ck = WallClock(dt, overrun, spin_us=spin_us) if clock == "wall" else SteppedClock(dt)
     res = RunResult(Path(out) if out is not None else None, True, "completed", 0, 0.0, 0.0)
     _warm_up_kernels(width)
     tuning = None

@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from drivers.stand import Measurements
 from models.stand_params import StandConfig
@@ -163,6 +164,15 @@ class Transition:
     values: dict[str, float] = field(default_factory=dict)
 
 
+@njit(cache=True, _nrt=False)
+def _changed(a, b):
+    """Whether two int64 vectors differ (np.array_equal costs ~2 µs a tick)."""
+    for i in range(a.shape[0]):
+        if a[i] != b[i]:
+            return True
+    return False
+
+
 class LimitSupervisor:
     """What every stand's supervisor shares: level changes as :class:`Transition` objects, the derate caps,
     the trip and the operator's reset.
@@ -198,6 +208,7 @@ class LimitSupervisor:
         self._prev = self.level.copy()
         self.top = 0
         self._m: Measurements | None = None
+        _changed(self.level, self._prev)         # load the kernel now, not in the first tick
 
     def _evaluate(self, m: Measurements, t: float, commands: dict[str, float]) -> int:
         raise NotImplementedError
@@ -213,7 +224,7 @@ class LimitSupervisor:
         """Evaluate the table on this tick's measurements; return the level changes (usually none)."""
         self._m = m
         self.top = self._evaluate(m, t, commands)
-        if np.array_equal(self.level, self._prev):
+        if not _changed(self.level, self._prev):
             return []
         out = []
         for i in np.flatnonzero(self.level != self._prev):

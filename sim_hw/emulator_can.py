@@ -32,13 +32,24 @@ import time
 
 import can
 import numpy as np
+from numba import njit
 
 from drivers.can_codec import DecodeError
-from drivers.can_plan import PACK_OK, CanPlan
+from drivers.can_plan import F_EXTENDED, F_ID, F_LENGTH, NO_COUNTER, PACK_OK, CanPlan, decode_frame
 from drivers.can_records import RECORD_SIZE, pack_records
+from drivers.can_unix import MAX_BATCH
 from drivers.wire_io import WarnLimiter
 
 log = logging.getLogger("sim_hw.emulator")
+
+
+@njit(cache=True, _nrt=False)
+def _all_within(x, lo, hi):
+    """Whether ``lo <= x <= hi`` everywhere (False for a NaN)."""
+    for i in range(x.shape[0]):
+        if not lo[i] <= x[i] <= hi[i]:
+            return False
+    return True
 
 
 class CanSide:
@@ -59,8 +70,9 @@ class CanSide:
         self._tx_buf = np.zeros(RECORD_SIZE * len(self._tx), dtype=np.uint8)
         self._tx_records = hasattr(self.bus, "send_records")
         p = self._tx_plan                       # load the kernel now: its first call costs 0.1-0.3 s
-        pack_records(p.frames, p.sig_int, p.sig_real, self._tx_ks[:0], self._tx_vec, self._tx_counters[:0], 0,
+        pack_records(p.frames, p.sig_int, p.sig_real, self._tx_ks[:0], self._tx_vec, self._tx_counters[:0], 0.0,
                      self._tx_buf, self._tx_codes[:0])
+        _all_within(self._tx_vec, self._tx_lo, self._tx_hi)
         self._tx_slice, start = {}, 0
         for name, _p, sigs in self._tx:
             self._tx_slice[name] = (start, start + len(sigs))
@@ -73,7 +85,7 @@ class CanSide:
         vec = self._tx_vec
         for i, name in enumerate(self._tx_names):
             vec[i] = values[name]
-        ok = (vec >= self._tx_lo) & (vec <= self._tx_hi)          # False for NaN
+        ok = None if _all_within(vec, self._tx_lo, self._tx_hi) else (vec >= self._tx_lo) & (vec <= self._tx_hi)
         n = saturated = 0
         for name, period, sigs in self._tx:
             if now < self._tx_due[name]:
@@ -87,8 +99,9 @@ class CanSide:
                 continue
             self._tx_ks[n], self._tx_counters[n] = self._tx_k[name], counter
             n += 1
-            a, b = self._tx_slice[name]
-            saturated += b - a - int(ok[a:b].sum())
+            if ok is not None:                  # a value outside its range (rare): in this frame?
+                a, b = self._tx_slice[name]
+                saturated += b - a - int(ok[a:b].sum())
         if saturated:
             self._saturate(vec, ok, saturated)
         if n:
@@ -107,9 +120,8 @@ class CanSide:
 
     def _send_batch(self, n: int) -> None:
         plan = self._tx_plan
-        stamp = np.float64(time.time()).view(np.int64)
         size = pack_records(plan.frames, plan.sig_int, plan.sig_real, self._tx_ks[:n], self._tx_vec,
-                            self._tx_counters[:n], stamp, self._tx_buf, self._tx_codes[:n])
+                            self._tx_counters[:n], time.time(), self._tx_buf, self._tx_codes[:n])
         bad = int((self._tx_codes[:n] != PACK_OK).sum())
         if bad:
             self._n["can_tx_errors"] += bad
@@ -158,6 +170,9 @@ class CanSide:
         descheduled with the loop and would cost GIL hand-offs besides.)
         """
         bus = self.bus
+        if self._rx_records:
+            self._drain_records()
+            return
         for _ in range(limit):
             try:
                 msg = bus.recv(0.0)
@@ -171,6 +186,43 @@ class CanSide:
             except Exception as exc:  # noqa: BLE001 - one bad frame must not end reception
                 self._count("can_rx_handler_errors")
                 log.warning("emulator: frame 0x%X: %r", msg.arbitration_id, exc)
+
+    def _drain_records(self) -> None:
+        """``rig_unix``: every queued datagram's records, decoded by the compiled codec (a frame that is
+        not of a known id and length goes through the ``can.Message`` path, which names what is wrong)."""
+        try:
+            size, _ = self.bus.drain_records(self._rx_buf)
+        except can.CanError:
+            self._count("can_rx_errors")
+            return
+        buf, plan, out = self._rx_buf, self._tx_plan, self._rx_out
+        for off in range(0, size, RECORD_SIZE):
+            flags, dlc = int(buf[off + 1]), int(buf[off + 16])
+            ident = int(buf[off + 4]) | int(buf[off + 5]) << 8 | int(buf[off + 6]) << 16 | int(buf[off + 7]) << 24
+            known = self._rx_known.get((ident, bool(flags & 1)))
+            if known is None or flags & 0x06 or dlc != known[2]:
+                self._on_frame(can.Message(arbitration_id=ident, is_extended_id=bool(flags & 1),
+                                           is_remote_frame=bool(flags & 2), is_error_frame=bool(flags & 4),
+                                           dlc=dlc, data=None if flags & 2 else buf[off + 20:off + 20 + dlc].tobytes()))
+                continue
+            k, name, _length, rows = known
+            self._count("can_rx")
+            counter = decode_frame(plan.frames, plan.sig_int, plan.sig_real, k, buf, off + 20, out)
+            values = {sig: float(out[j]) for sig, j in rows}
+            self._on_decoded(name, values, None if counter == NO_COUNTER else int(counter))
+
+    def _rx_setup(self) -> None:
+        """What the compiled receive path needs: every frame by (id, extended) and its signal rows."""
+        plan = self._tx_plan
+        self._rx_records = hasattr(self.bus, "drain_records")
+        self._rx_buf = np.zeros(RECORD_SIZE * MAX_BATCH * 16, dtype=np.uint8)
+        self._rx_out = np.zeros(max(1, len(plan.signal_names)))
+        self._rx_known = {}
+        for k, name in enumerate(plan.frame_names):
+            f = plan.frames[k]
+            rows = tuple((plan.signal_names[j], j) for j in plan.rows(k))
+            self._rx_known[(int(f[F_ID]), bool(f[F_EXTENDED]))] = (k, name, int(f[F_LENGTH]), rows)
+        decode_frame(plan.frames, plan.sig_int, plan.sig_real, 0, self._rx_buf, 0, self._rx_out)   # load it now
 
     def _rx_ranges(self) -> dict[str, list[tuple[str, float, float]]]:
         """Per frame the emulator reads: (signal, lowest, highest acceptable SI value), half a bit of slack."""
@@ -213,6 +265,10 @@ class CanSide:
             self._count(kind)
             self._warn(kind, f"{msg.arbitration_id:X}", f"{exc}: dropped")
             return
+        self._on_decoded(name, values, counter)
+
+    def _on_decoded(self, name: str, values: dict[str, float], counter: int | None) -> None:
+        """A frame of the right length, decoded: counter, range and what it means (module docstring)."""
         repeated = False
         if counter is not None:
             last = self._rx_counter.get(name)

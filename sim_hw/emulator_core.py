@@ -32,6 +32,7 @@ from drivers.modbus_map import RegisterMap
 from rig.errors import DriverError
 from sim_hw.faults import FaultSwitches
 from drivers.wire_io import WarnLimiter
+from realtime.os_tuning import TIMER_SLACK_NS, set_timer_slack
 from sim_hw.emulator_can import CanSide
 from sim_hw.modbus_server import ModbusServer
 
@@ -170,7 +171,8 @@ class EmulatorCore(CanSide):
         self.model.warm_up()
         self._row = self.model.initial_row()
         try:
-            self.bus = can.Bus(interface=self.can_interface, channel=self.can_channel)
+            extra = {"rescan_s": 0.05} if self.can_interface == "rig_unix" else {}   # a 1 kHz node
+            self.bus = can.Bus(interface=self.can_interface, channel=self.can_channel, **extra)
         except (can.CanError, OSError, ValueError) as exc:
             raise DriverError(f"emulator: cannot open CAN {self.can_interface}:{self.can_channel}: {exc}") from exc
         try:
@@ -184,6 +186,7 @@ class EmulatorCore(CanSide):
         self._rx_warn = WarnLimiter(log)
         self._rx_limits = self._rx_ranges()
         self._tx_setup()
+        self._rx_setup()
         self._started = True
         host, port = self.modbus_address
         self._print(json.dumps({"event": "ready", "can_interface": self.can_interface,
@@ -238,6 +241,7 @@ class EmulatorCore(CanSide):
         if not self._started:
             raise RuntimeError("start() the emulator first")
         dt_ns = int(round(self.dt * 1e9))
+        set_timer_slack(TIMER_SLACK_NS)          # sleeps end at the tick, not up to 50 µs later
         gc.collect()
         gc.freeze()
         t0 = time.perf_counter_ns()

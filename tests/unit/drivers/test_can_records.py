@@ -56,7 +56,6 @@ def test_packed_records_are_the_transports_records_of_cantools_frames(stem):
     plan = CanPlan(codec, layout)
     rng = np.random.default_rng(7)
     stamp = 1234.5678
-    stamp_bits = np.float64(stamp).view(np.int64)
     for trial in range(200):
         vec = np.zeros(len(layout))
         values = {}
@@ -68,7 +67,7 @@ def test_packed_records_are_the_transports_records_of_cantools_frames(stem):
         counters = rng.integers(0, 16, len(frames)).astype(np.int64)
         out = np.zeros(RECORD_SIZE * len(frames), dtype=np.uint8)
         codes = np.zeros(len(frames), dtype=np.int64)
-        n = pack_records(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, stamp_bits, out, codes)
+        n = pack_records(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, stamp, out, codes)
         assert n == RECORD_SIZE * len(frames) and (codes == -1).all()
         for m, f in enumerate(frames):
             msg = codec.encode(f, {s: values[s] for s in codec.frame_signals(f)}, counter=int(counters[m]))
