@@ -21,9 +21,10 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	mkdir -p $(OUT)
-	$(BIN)/rig run config/cyclograms/stand_regimes_ab.yaml --stand emulated --live --out $(OUT)/stand_regimes_ab.mcap
+	@# a demo that trips ends within 60 s more, the stand left in its safe state (a lab run waits for the flywheels)
+	$(BIN)/rig run config/cyclograms/stand_regimes_ab.yaml --stand emulated --live --safe-wait 60 --out $(OUT)/stand_regimes_ab.mcap
 	$(BIN)/rig plot $(OUT)/stand_regimes_ab.mcap --out $(OUT)/stand_regimes_ab.png
-	$(BIN)/rig review $(OUT)/stand_regimes_ab.mcap
+	$(BIN)/rig review --brief $(OUT)/stand_regimes_ab.mcap
 	@echo "log: $(OUT)/stand_regimes_ab.mcap  live traces: $(OUT)/stand_regimes_ab.rrd  plot: $(OUT)/stand_regimes_ab.png"
 
 test: $(STAMP)

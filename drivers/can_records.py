@@ -168,7 +168,9 @@ class RecordIntake:
 
     Judges like :class:`drivers.wire_io.FrameIntake` (same counters, same warning texts through a
     :class:`drivers.wire_io.WarnLimiter`); the texts are written in Python only for the records the
-    kernel marked, so a clean batch costs one kernel call.  Built (kernel loaded) at set-up.
+    kernel marked, so a clean batch costs one kernel call.  Lost or repeated frames are reported per
+    kind, not per frame (one line when several frames' counters jump together after a stall).
+    Built (kernel loaded) at set-up.
 
     Args:
         codec: The DBC codec.
@@ -230,9 +232,9 @@ class RecordIntake:
             self.warn.warn("wrong_length" if kind == "wrong_length" else "decode_error", name, f"{exc}: dropped", now)
             return
         if kind == "counter_repeated":
-            self.warn.warn(kind, name, f"{name}: rolling counter {counter} repeated (stale frame): not taken", now)
+            self.warn.warn(kind, kind, f"{name}: rolling counter {counter} repeated (stale frame): not taken", now)
         elif kind == "counter_skipped":
-            self.warn.warn(kind, name, f"{name}: rolling counter {detail} -> {counter} (frames lost): taken", now)
+            self.warn.warn(kind, kind, f"{name}: rolling counter {detail} -> {counter} (frames lost): taken", now)
         else:
             from drivers.can_plan import R_ACC_HI_SI, R_ACC_LO_SI
 

@@ -15,15 +15,18 @@ behind the wire::
 
 What it guarantees:
 
-* **No blocking in the tick.**  The receive side (CAN receive loop and the
-  :class:`~drivers.modbus_poller.ModbusPoller`) runs in a helper process
-  (``io="process"``, :mod:`drivers.wire_io_process`: a shared-memory
-  latest-value table, read without a lock; the loop's process keeps a
-  send-only bus), or in two threads of this process (``io="thread"``,
-  :class:`~drivers.wire_io.ThreadIO`: short locks).  ``io="auto"`` takes
-  the process where the interface can open a channel twice (``rig_unix``,
-  ``socketcan``) and the threads otherwise (``pcan``, ``kvaser``, ``virtual``
-  ...).  :meth:`read` copies that table; it does no I/O.  :meth:`write` sends ``RIG_Command`` (every
+* **No blocking in the tick.**  The receive side (CAN reception and the
+  :class:`~drivers.modbus_poller.ModbusPoller`) runs in one of three ways:
+  ``io="inline"`` (:mod:`drivers.wire_inline`, ``rig_unix``): :meth:`read`
+  drains the socket without waiting and takes the records with one compiled
+  call, the poller is a thread of this process; ``io="process"``
+  (:mod:`drivers.wire_io_process`): a helper process writes a shared-memory
+  latest-value table, read without a lock, and the loop's process keeps a
+  send-only bus; ``io="thread"`` (:class:`~drivers.wire_io.ThreadIO`): a
+  receive thread and the poller thread, short locks.  ``io="auto"`` takes
+  inline on ``rig_unix``, the process on ``socketcan`` and the threads
+  otherwise (``pcan``, ``kvaser``, ``virtual`` ...).  Apart from the inline
+  drain, :meth:`read` copies a table and does no I/O.  :meth:`write` sends ``RIG_Command`` (every
   call) and ``RIG_Heartbeat`` (every 10 ms of the ``t`` passed in, not of the
   wall clock) with ``send(timeout=send_timeout_s)`` — 1 ms by default, the
   longest a send may wait for a full queue; a frame a full peer did not take
@@ -121,13 +124,14 @@ from drivers.can_codec import CanCodec
 from drivers.can_plan import PACK_OK, CanPlan
 from drivers.can_records import RECORD_SIZE, pack_records
 from drivers.modbus_map import RegisterMap
+from drivers.wire_inline import InlineIO
 from drivers.wire_io import FrameIntake, ThreadIO, WireIO
 from drivers.signals import SignalSpec, SignalTable
 from drivers.stand import Lifecycle, Measurements, Stand
 from models.stand_params import StandConfig
 from rig.errors import ConfigError, DriverError
 
-__all__ = ["WireStand", "CAN_COMMANDS", "MODBUS_COMMANDS", "PROCESS_IO_INTERFACES"]
+__all__ = ["WireStand", "CAN_COMMANDS", "MODBUS_COMMANDS", "PROCESS_IO_INTERFACES", "INLINE_IO_INTERFACES"]
 
 log = logging.getLogger(__name__)
 
@@ -139,6 +143,8 @@ MODBUS_COMMANDS = ("em/enable", "em/speed_setpoint", "valve/px10_reverse", "valv
 _LATCHED_STATES = {3: "SafeStop", 4: "Fault"}
 #: interfaces on which a channel can be opened twice (a receiving helper process and a sending loop)
 PROCESS_IO_INTERFACES = ("rig_unix", "socketcan")
+#: interfaces whose frames the loop drains itself as raw records (drivers/wire_inline.py)
+INLINE_IO_INTERFACES = ("rig_unix",)
 
 
 #: ``rig_unix`` options of a 1 kHz node: the channel directory is looked at every 50 ms, not every send
@@ -226,12 +232,17 @@ class WireStand(Stand):
         self.require = frozenset(require)
         if not self.require <= {"can", "modbus"}:
             raise ValueError(f"require: expected 'can' and/or 'modbus', got {sorted(self.require)}")
-        if io not in ("auto", "process", "thread"):
-            raise ValueError(f"io: expected 'auto', 'process' or 'thread', got {io!r}")
+        if io not in ("auto", "inline", "process", "thread"):
+            raise ValueError(f"io: expected 'auto', 'inline', 'process' or 'thread', got {io!r}")
         if io == "process" and can_interface not in PROCESS_IO_INTERFACES:
             raise ValueError(f"io='process' needs an interface that opens a channel twice "
                              f"({', '.join(PROCESS_IO_INTERFACES)}), not {can_interface!r}")
-        self.io_mode = ("process" if can_interface in PROCESS_IO_INTERFACES else "thread") if io == "auto" else io
+        if io == "inline" and can_interface not in INLINE_IO_INTERFACES:
+            raise ValueError(f"io='inline' needs an interface that hands over raw records "
+                             f"({', '.join(INLINE_IO_INTERFACES)}), not {can_interface!r}")
+        self.io_mode = io if io != "auto" else (
+            "inline" if can_interface in INLINE_IO_INTERFACES else
+            "process" if can_interface in PROCESS_IO_INTERFACES else "thread")
         self.io_start_timeout_s = float(io_start_timeout_s)
         known = {s.name: s for s in profile.signals}
         # CAN: every signal of the cyclic STAND frames
@@ -302,7 +313,8 @@ class WireStand(Stand):
     def _on_configure(self) -> None:
         self._reset_tables()
         process = self.io_mode == "process"
-        options = {**self.can_kwargs, **(_send_only_kwargs(self.can_interface) if process else {})}
+        options = {**self.can_kwargs, **(_send_only_kwargs(self.can_interface) if process else
+                                         RIG_UNIX_TICK_KWARGS if self.io_mode == "inline" else {})}
         try:
             self._bus = can.Bus(interface=self.can_interface, channel=self.can_channel, **options)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
@@ -317,6 +329,8 @@ class WireStand(Stand):
                                      frames=self._can_frames, can_signals=self.can_measured,
                                      mb_commands=self._mb_commands, start_timeout_s=self.io_start_timeout_s,
                                      signal_specs=None if self.profile.name == "a7v_zm44_kes" else self.profile.signals)
+            elif self.io_mode == "inline":
+                self._io = InlineIO(self.codec, self._can_frames, self.can_measured, self._bus, self.map)
             else:
                 self._io = ThreadIO(FrameIntake(self.codec, self._can_frames, self.can_measured), self._bus,
                                     self.map)

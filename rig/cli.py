@@ -69,7 +69,7 @@ def _simulate_kes(args: argparse.Namespace) -> int:
         with Progress(TextColumn("[bold]{task.fields[step]:<24}"), TextColumn("{task.completed:8.1f} s simulated"),
                       TimeElapsedColumn(), transient=False) as bar:
             task = bar.add_task("simulate", total=None, step="")
-            res = simulate_kes(args, progress=lambda t, step: bar.update(task, completed=t, step=step))
+            res = simulate_kes(args, progress=lambda t, step, *_: bar.update(task, completed=t, step=step))
     print(f"wrote {res.log_path} ({res.log_path.stat().st_size / 1e6:.2f} MB): {res.sim_time_s:.1f} s simulated "
           f"in {res.wall_time_s:.2f} s ({res.sim_time_s / max(res.wall_time_s, 1e-9):.0f}x real time), {res.reason}")
     return _steps_and_exit(res)
@@ -78,11 +78,28 @@ def _simulate_kes(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from rig.run_setup import run_command
 
-    res = run_command(args)
+    from rig.run_console import RunConsole
+
+    args.console = None if args.quiet else RunConsole()
+    try:
+        res = run_command(args)
+    finally:
+        if args.console is not None:
+            args.console.close()
     print(f"wrote {res.log_path}: {res.sim_time_s:.2f} s in {res.ticks} ticks, {res.wall_time_s:.2f} s wall; "
           f"late ticks {res.late_ticks}, skipped {res.skipped_ticks}, log overflows {res.log_overflows}; "
           f"{res.reason}")
+    if res.trip is not None:
+        print(f"TRIPPED: {res.trip.cause}. The stand was left in its safe state ({_safe_words(res.reason)}); "
+              f"the log is {res.log_path}; `rig review {res.log_path}` shows what led to it", file=sys.stderr)
     return _steps_and_exit(res)
+
+
+def _safe_words(reason: str) -> str:
+    """What the safe stop's reason says after the trip's cause ("safe after 3.2 s", "flywheels still
+    turning after 60 s")."""
+    tail = reason.split("; ", 1)[1] if "; " in reason else "safe state applied"
+    return tail
 
 
 def _cmd_reset(args: argparse.Namespace) -> int:
@@ -123,7 +140,7 @@ def _cmd_review(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary, indent=1, allow_nan=False))
     else:
-        print(format_summary(summary))
+        print(format_summary(summary, brief=args.brief))
     return 0
 
 
@@ -252,6 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
     ru.add_argument("--stand", choices=("emulated", "lab"), default="emulated")
     ru.add_argument("--stand-config", help="stand YAML (default: config/stands/<stand>.yaml)")
     ru.add_argument("--fast", action="store_true", help="the in-process model on the stepped clock")
+    ru.add_argument("--quiet", action="store_true",
+                    help="no status line (on a terminal) or step lines (elsewhere) while the run goes on")
     ru.add_argument("--log-precision", choices=LOG_PRECISIONS, help=LOG_PRECISION_HELP)
     ru.add_argument("--fault", action="append", metavar="SPEC", help="emulator fault switch (see rig emulate)")
     ru.add_argument("--faults", metavar="FILE", help="emulator fault switches from a YAML file (see rig emulate)")
@@ -275,6 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("review", help="summarise a run log (also a truncated one)")
     r.add_argument("log")
     r.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    r.add_argument("--brief", action="store_true", help="text without the per-signal table")
     r.add_argument("--report", metavar="DIR", help="also write DIR/index.html (self-contained) and DIR/summary.json")
     r.set_defaults(func=_cmd_review)
 

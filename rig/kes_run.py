@@ -118,7 +118,7 @@ def run_kes_command(args) -> RunResult:
         live = {"rrd": str(Path(args.out).with_suffix(".rrd"))} if args.live == "rrd" else {"grpc": args.live}
     files = {"stand_config": stand_path, "cyclogram": cyc.path, "dbc": KES_DBC}
     common = dict(live=live, stand_config=cfg, safe_wait_max_s=args.safe_wait, log_precision=args.log_precision,
-                  safe_policy=KesSafeStopPolicy(cfg))
+                  safe_policy=KesSafeStopPolicy(cfg), progress=getattr(args, "console", None))
     if args.fast:
         stand = _stepped(cfg, specs, seed=1)
         md = {"provenance": provenance(files),

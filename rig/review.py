@@ -343,11 +343,12 @@ def _phase_line(phase: dict[str, Any], signals: dict[str, Any]) -> str:
     return ", ".join(parts)
 
 
-def format_summary(summary: dict[str, Any]) -> str:
+def format_summary(summary: dict[str, Any], brief: bool = False) -> str:
     """Format a :func:`review_summary` dict as a compact text report.
 
     Args:
         summary: The dict returned by :func:`review_summary`.
+        brief: Leave out the per-signal table (``rig review --brief``: phases, energy, timing, events).
 
     Returns:
         Multi-line plain text.
@@ -378,7 +379,7 @@ def format_summary(summary: dict[str, Any]) -> str:
             if detail:
                 lines.append(f"       {detail}")
 
-    signals = summary.get("signals") or {}
+    signals = {} if brief else summary.get("signals") or {}
     if signals:
         width = max(12, min(32, max(len(n) for n in signals)))
         lines.append("")

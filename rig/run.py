@@ -299,7 +299,7 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
                 if not log.push(row):
                     res.log_overflows += 1
                 if progress is not None and ck.ticks % 500 == 0:
-                    progress(ck.now, step.name)
+                    progress(ck.now, step.name, m, res)
             res.steps_done.append({"name": step.name, "t_start": t_start, "t_end": ck.now, "end": end})
             log.event(ck.now, "step_end", f"{step.name}: {end}", {"index": float(step.index)})
             if end == "stopped":
@@ -402,4 +402,5 @@ def _safe_stop(stand: Stand, ck, clock: str, dt: float, log: LogProcess, row: np
             res.reason += f"; flywheels still turning after {wait_max_s:g} s"
             return
         if progress is not None and ck.ticks % 500 == 0:
-            progress(ck.now, "safe stop: " + ", ".join(f"{n} {v * 30 / np.pi:.0f} rpm" for n, v in speeds.items()))
+            progress(ck.now, "safe stop: " + ", ".join(f"{n} {v * 30 / np.pi:.0f} rpm" for n, v in speeds.items()),
+                     m, res)

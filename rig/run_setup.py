@@ -107,7 +107,7 @@ def run_command(args) -> RunResult:
         md = {"provenance": provenance(files), "run": {"stand": "model (in-process)"}}
         with stand:
             return run_cyclogram(stand, cyc, args.out, clock="stepped", safety=safety, metadata=md, live=live,
-                                 coupling=coupling, stand_config=cfg, safe_wait_max_s=args.safe_wait,
+                                 coupling=coupling, stand_config=cfg, safe_wait_max_s=args.safe_wait, progress=getattr(args, 'console', None),
                                  log_precision=args.log_precision)
     from drivers.can_codec import CanCodec
     from drivers.modbus_map import load_register_map
@@ -129,7 +129,7 @@ def run_command(args) -> RunResult:
                 res = run_cyclogram(stand, cyc, args.out, clock="wall", safety=safety, metadata=md, live=live,
                                     overrun=overrun, cpu=args.cpu, fifo_priority=args.fifo,
                                     rt_helpers=(int(emu["pid"]),), coupling=coupling, stand_config=cfg,
-                                    safe_wait_max_s=args.safe_wait, log_precision=args.log_precision)
+                                    safe_wait_max_s=args.safe_wait, progress=getattr(args, 'console', None), log_precision=args.log_precision)
         return _latched(latch, res)
     md["run"] = {"stand": f"lab ({args.can_interface}:{args.can_channel})"}
     stand = WireStand(cfg, codec, rmap, can_interface=args.can_interface, can_channel=args.can_channel)
@@ -137,7 +137,7 @@ def run_command(args) -> RunResult:
         safety = _supervisor(cfg, stand, watched, args)
         res = run_cyclogram(stand, cyc, args.out, clock="wall", safety=safety, metadata=md, live=live,
                             overrun=overrun, cpu=args.cpu, fifo_priority=args.fifo, coupling=coupling,
-                            stand_config=cfg, safe_wait_max_s=args.safe_wait,
+                            stand_config=cfg, safe_wait_max_s=args.safe_wait, progress=getattr(args, 'console', None),
                             log_precision=args.log_precision)
     return _latched(latch, res)
 

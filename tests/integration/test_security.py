@@ -2,8 +2,8 @@
 
 * Every TCP listener of every process the project starts is on 127.0.0.1:
   the emulator (``rig emulate`` through sim_hw.launcher), everything
-  ``rig run`` starts (the emulator, the ``rig-wire-io`` helper, the logger
-  that feeds rerun), and the Dask LocalCluster of rig.sweep_runner
+  ``rig run`` starts (the emulator, the logger that feeds rerun, on
+  socketcan the ``rig-wire-io`` helper), and the Dask LocalCluster of rig.sweep_runner
   (scheduler, dashboard, nanny, worker).  Listeners are read from
   ``/proc/<pid>/net/tcp{,6}`` and matched to the process by the socket
   inodes in ``/proc/<pid>/fd`` (no psutil needed).
@@ -219,9 +219,9 @@ def test_rig_run_starts_nothing_that_listens_beyond_loopback_or_sends_analytics(
     assert proc.returncode in (0, 1), stdout[-2000:] + stderr[-3000:]
     children = {pid: info for pid, info in seen.items() if pid != proc.pid and info["env"] is not None}
     emulators = [p for p, i in children.items() if " emulate " in i["cmd"]]
-    spawned = [p for p, i in children.items() if "spawn_main" in i["cmd"]]        # rig-wire-io, the logger
+    spawned = [p for p, i in children.items() if "spawn_main" in i["cmd"]]        # the logger
     assert emulators, {p: i["cmd"] for p, i in children.items()}
-    assert len(spawned) >= 2, {p: i["cmd"] for p, i in children.items()}
+    assert len(spawned) >= 1, {p: i["cmd"] for p, i in children.items()}
     sockets = {p: sorted(i["listen"]) for p, i in seen.items() if i["listen"]}
     assert any(seen[p]["listen"] for p in emulators), sockets          # the emulator's Modbus server was seen
     assert all(is_loopback(addr) for s in sockets.values() for addr, _port in s), sockets

@@ -233,18 +233,21 @@ def wire(request, wire_stand, codec, rmap):
     stand.shutdown()
 
 
-@pytest.fixture(params=["model", "emulator", "emulator-threads", "lab"])
+@pytest.fixture(params=["model", "emulator", "emulator-process", "emulator-threads", "lab"])
 def any_stand(request, cfg, wire_stand, codec, rmap):
     """A configured stand of every implementation, with its driver.
 
-    ``emulator`` receives in a helper process (``io="process"``, the default
-    on rig_unix); ``emulator-threads`` in threads of this process (``io="thread"``,
-    what pcan/kvaser use).
+    ``emulator`` receives in the loop's own thread (``io="inline"``, the default
+    on rig_unix); ``emulator-process`` in a helper process (``io="process"``, the
+    default on socketcan); ``emulator-threads`` in threads of this process
+    (``io="thread"``, what pcan/kvaser use).
     """
     if request.param == "model":
         stand = ModelStand(cfg)
         stand.configure()
     elif request.param == "emulator":
+        stand = wire_stand(io="inline")
+    elif request.param == "emulator-process":
         stand = wire_stand(io="process")
     elif request.param == "emulator-threads":
         stand = wire_stand(io="thread")
@@ -559,4 +562,7 @@ def test_process_io_needs_an_interface_that_opens_a_channel_twice(cfg, codec, rm
     with pytest.raises(ValueError, match="opens a channel twice"):
         WireStand(cfg, codec, rmap, can_interface="pcan", can_channel="PCAN_USBBUS1", io="process")
     assert WireStand(cfg, codec, rmap, can_interface="pcan", can_channel="PCAN_USBBUS1").io_mode == "thread"
-    assert WireStand(cfg, codec, rmap, can_interface="rig_unix", can_channel="x").io_mode == "process"
+    assert WireStand(cfg, codec, rmap, can_interface="socketcan", can_channel="can0").io_mode == "process"
+    assert WireStand(cfg, codec, rmap, can_interface="rig_unix", can_channel="x").io_mode == "inline"
+    with pytest.raises(ValueError, match="raw records"):
+        WireStand(cfg, codec, rmap, can_interface="socketcan", can_channel="can0", io="inline")

@@ -27,7 +27,7 @@ wrong length, remote frame, repeated and skipped counters, out-of-range and
 NaN values (the frame is refused: the previous command stays in force).
 
 Every kind is also logged: a WARNING from the receive side (the test's own
-log with ``io="thread"``, the helper's stderr with ``io="process"``, the
+log with ``io="thread"`` and ``io="inline"``, the helper's stderr with ``io="process"``, the
 emulator's stderr).  No test asserts timing; every wait is a generous bound
 on a condition.
 """
@@ -185,7 +185,7 @@ class HelperStderr:
         return self.path.read_text(errors="replace")
 
 
-@pytest.fixture(params=["process", "thread"])
+@pytest.fixture(params=["inline", "process", "thread"])
 def controller(request, channel, codec, rmap, cfg, modbus, tmp_path):
     """A configured WireStand (receive side per the parameter) fed by a FakeStand and a ModbusServer."""
     fake = FakeStand(channel, codec)
@@ -215,7 +215,9 @@ def _aged(stand: WireStand, name: str, than: float) -> bool:
 def _warned(stand, caplog, *needles: str) -> None:
     """Each needle appears in a WARNING of the receive side (log records, or the helper's stderr)."""
     def text() -> str:
-        if stand.io_kind == "thread":
+        if stand.io_kind == "inline":
+            stand.read(0.0, 1e-3)               # the loop's read is what takes (and judges) the frames
+        if stand.io_kind in ("thread", "inline"):
             return "\n".join(r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING)
         return stand.helper_stderr.text()
 
@@ -364,7 +366,7 @@ def emulated(channel, codec, rmap, cfg, tmp_path):
     try:
         port = int(emu.wait_ready(READY_TIMEOUT_S)["modbus_port"])
         test_bus = can.Bus(interface="rig_unix", channel=channel)
-        stand = WireStand(cfg, codec, rmap, can_channel=channel, modbus_port=port)
+        stand = WireStand(cfg, codec, rmap, can_channel=channel, modbus_port=port, io="process")
         helper = HelperStderr(tmp_path / "rig-wire-io.stderr")
         with helper:
             stand.configure()

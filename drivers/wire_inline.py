@@ -1,0 +1,122 @@
+"""The stand's receive side in the loop's own thread: frames drained at every read (``io="inline"``).
+
+On ``rig_unix`` the frames of a tick arrive as one datagram
+(:meth:`drivers.can_unix.UnixDatagramBus.send_records`) and are taken by one
+compiled call (:class:`drivers.can_records.RecordIntake`), so draining the
+socket at the start of each tick -- ros2_control's read -> update -> write --
+costs a system call and a few microseconds, less than a helper process that
+wakes for every datagram and a shared-memory table between the two
+(measured on the emulated rig: see docs/benchmarks.md).  The latest-value
+table lives in this process; no lock is needed because only the loop's thread
+touches it.
+
+The Modbus side is :class:`drivers.wire_io.ThreadIO`'s (the poller thread,
+the range guard); the loop copies the poller's table at most every
+:data:`MB_REFRESH_S`, since the registers change at their poll period (20 ms),
+and computes the ages every tick.
+
+What happens to bad frames is the intake's (counted as in
+:mod:`drivers.wire_io`, warned per kind through a WarnLimiter); a failed
+receive is :meth:`InlineIO.error`, which WireStand treats as a trip.
+"""
+from __future__ import annotations
+
+import logging
+import time
+
+import can
+import numpy as np
+from numba import njit
+
+from drivers.can_codec import CanCodec
+from drivers.can_records import RecordIntake
+from drivers.modbus_map import RegisterMap
+from drivers.wire_io import INTAKE_COUNTERS, FrameIntake, ThreadIO
+
+__all__ = ["InlineIO", "MB_REFRESH_S"]
+
+log = logging.getLogger("drivers.wire_io")
+
+#: the Modbus table is copied from the poller at most this often [s] (its registers change every 20 ms)
+MB_REFRESH_S = 0.005
+
+
+@njit(cache=True, _nrt=False)
+def copy_pair(src_a, src_b, dst_a, dst_b):
+    """``dst_a[:] = src_a; dst_b[:] = src_b`` in one call (two np.copyto cost four times as much)."""
+    for i in range(src_a.shape[0]):
+        dst_a[i] = src_a[i]
+        dst_b[i] = src_b[i]
+
+
+@njit(cache=True, _nrt=False)
+def _ages(now, stamps, pos, values_src, values, ages):
+    for k in range(pos.shape[0]):
+        values[k] = values_src[pos[k]]
+        ages[k] = now - stamps[pos[k]]
+
+
+class InlineIO(ThreadIO):
+    """Frames drained in the caller's thread at every :meth:`snapshot`; Modbus as :class:`ThreadIO`.
+
+    Args:
+        codec: The DBC codec.
+        frames: Frame name -> its signals (the STAND frames with a cycle time).
+        signals: The table's signal order.
+        bus: The open ``rig_unix`` bus (sends and receives; this node's own frames never come back).
+        register_map: The Modbus map (transport included).
+    """
+
+    def __init__(self, codec: CanCodec, frames: dict[str, list[str]], signals: list[str], bus: can.BusABC,
+                 register_map: RegisterMap) -> None:
+        super().__init__(FrameIntake(codec, frames, signals), bus, register_map)
+        self.records = RecordIntake(codec, frames, signals, log)
+        self._mb_next = 0.0
+        self._mb_stamp = np.full(len(self._mb_names), -np.inf)
+        copy_pair(self._values, self._stamps, self._values.copy(), self._stamps.copy())   # load it now
+        _ages(0.0, self._mb_stamp, np.zeros(0, dtype=np.int64), self._mb_v, np.zeros(0), np.zeros(0))
+
+    def start(self) -> None:
+        self.intake.reset()
+        self._stop.clear()
+        self.poller.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.poller.stop()
+
+    def drain(self) -> None:
+        """Take every frame that has arrived, without waiting."""
+        if self._error is not None:
+            return
+        try:
+            n, _ = self.bus.drain_records(self.records.buf)
+        except (can.CanError, OSError, ValueError) as exc:
+            self._error = f"CAN receive failed: {exc}"
+            log.error("CAN receive failed: %s", exc)
+            return
+        if n:
+            self.records.take(n, time.monotonic(), self._values, self._stamps, self._counts)
+
+    def snapshot(self, values: np.ndarray, stamps: np.ndarray) -> None:
+        """Take what has arrived (no waiting), then copy the table out."""
+        self.drain()
+        copy_pair(self._values, self._stamps, values, stamps)
+
+    def mb_latest_into(self, names: tuple[str, ...], values: np.ndarray, ages: np.ndarray) -> None:
+        now = time.monotonic()
+        if now >= self._mb_next:
+            self._mb_next = now + MB_REFRESH_S
+            v, a = self._mb_v.copy(), self._mb_t.copy()
+            super().mb_latest_into(self._mb_names, v, a)
+            self._mb_v[:] = v
+            np.subtract(now, a, out=self._mb_stamp)
+        pos = self._mb_pos_cache.get(names)
+        if pos is None:
+            pos = np.array([self._mb_pos[n] for n in names], dtype=np.int64)
+            self._mb_pos_cache[names] = pos
+        _ages(now, self._mb_stamp, pos, self._mb_v, values, ages)
+
+    def counts(self) -> dict[str, int]:
+        self.drain()
+        return {k: int(v) for k, v in zip(INTAKE_COUNTERS, self._counts)}
