@@ -383,12 +383,29 @@ class WireStand(Stand):
 
     def _on_activate(self) -> None:
         self._check_rx()
+        if self.io_mode == "inline":
+            self._catch_up()
         state = self._latest_can("stand/state")
         if state in _LATCHED_STATES:
             raise DriverError(f"activate() refused: the stand reports {_LATCHED_STATES[state]} "
                               f"(latched until an operator reset)")
         self._hb_on, self._hb_next = True, None
         self._mb_last.clear()
+
+    def _catch_up(self) -> None:
+        """Inline reception: nothing drained the socket since :meth:`configure` (the loop was setting up
+        its logger), so its queue holds old frames and lost the newer ones.  Drain until every cyclic
+        STAND frame has arrived afresh -- at most three of the longest cycle times -- so that the first
+        tick does not take a merely unread frame for a stale signal."""
+        longest = max((self.codec.cycle_time_s(f) or 0.0) for f in self._can_frames) if self._can_frames else 0.0
+        start = time.monotonic()
+        end = start + 3.0 * longest + 0.05
+        v, t = np.empty_like(self._rx_snap_v), np.empty_like(self._rx_snap_t)
+        while True:
+            self._io.snapshot(v, t)
+            if bool((t >= start).all()) or time.monotonic() > end:
+                return
+            time.sleep(0.001)
 
     def _on_shutdown(self) -> None:
         self._close_all()

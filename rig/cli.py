@@ -90,16 +90,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
           f"late ticks {res.late_ticks}, skipped {res.skipped_ticks}, log overflows {res.log_overflows}; "
           f"{res.reason}")
     if res.trip is not None:
-        print(f"TRIPPED: {res.trip.cause}. The stand was left in its safe state ({_safe_words(res.reason)}); "
-              f"the log is {res.log_path}; `rig review {res.log_path}` shows what led to it", file=sys.stderr)
+        print(f"TRIPPED: {res.trip.cause}. The stand was left in its safe state "
+              f"({_after_cause(res.reason, res.trip.cause)}); the log is {res.log_path}; "
+              f"`rig review {res.log_path}` shows what led to it", file=sys.stderr)
     return _steps_and_exit(res)
 
 
-def _safe_words(reason: str) -> str:
-    """What the safe stop's reason says after the trip's cause ("safe after 3.2 s", "flywheels still
-    turning after 60 s")."""
-    tail = reason.split("; ", 1)[1] if "; " in reason else "safe state applied"
-    return tail
+def _after_cause(reason: str, cause: str) -> str:
+    """What the run's reason says after the trip's cause ("safe after 3.2 s", "flywheels still turning
+    after 60 s", the latch)."""
+    head = f"safety trip: {cause}"
+    tail = reason[len(head):].lstrip("; ") if reason.startswith(head) else reason
+    return tail or "safe state applied"
 
 
 def _cmd_reset(args: argparse.Namespace) -> int:

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import subprocess
 import sys
@@ -27,25 +26,13 @@ import pytest
 
 from rig.mcap_log import read_log
 
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_util import cyclictest_late_per_min as _cyclictest_late_per_min  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
 OUT = ROOT / "out" / "bench"
 SOAK = ROOT / "config" / "cyclograms" / "stand_soak.yaml"
 DURATION_S = float(os.environ.get("RIG_BENCH_SOAK_S", "300"))
-
-
-def _cyclictest_late_per_min(text: str, minutes: float) -> dict:
-    """Cycles later than 1 ms per minute, from cyclictest's histogram (-h) output."""
-    late = 0
-    for line in text.splitlines():
-        m = re.match(r"^(\d+)\s+(\d+)", line)
-        if m and int(m.group(1)) >= 1000:
-            late += int(m.group(2))
-    over = re.search(r"# Histogram Overflows: (\d+)", text)
-    late += int(over.group(1)) if over else 0
-    mx = re.search(r"# Max Latencies: (\d+)", text)
-    avg = re.search(r"# Avg Latencies: (\d+)", text)
-    return {"late_per_min": late / minutes, "max_us": int(mx.group(1)) if mx else None,
-            "avg_us": int(avg.group(1)) if avg else None}
 
 
 @pytest.mark.skipif(shutil.which("cyclictest") is None, reason="cyclictest (Debian rt-tests) not installed")
