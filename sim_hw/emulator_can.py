@@ -73,6 +73,7 @@ class CanSide:
         pack_records(p.frames, p.sig_int, p.sig_real, self._tx_ks[:0], self._tx_vec, self._tx_counters[:0], 0.0,
                      self._tx_buf, self._tx_codes[:0])
         _all_within(self._tx_vec, self._tx_lo, self._tx_hi)
+        self._tx_modulus = {name: self.codec.counter_modulus(name) for name, _p, _s in self._tx}
         self._tx_slice, start = {}, 0
         for name, _p, sigs in self._tx:
             self._tx_slice[name] = (start, start + len(sigs))
@@ -93,7 +94,7 @@ class CanSide:
             nxt = self._tx_due[name] + period
             self._tx_due[name] = nxt if nxt > now else now + period   # no burst after a stall
             counter = self._tx_counter[name]
-            self._tx_counter[name] = (counter + 1) % self.codec.counter_modulus(name)
+            self._tx_counter[name] = (counter + 1) % self._tx_modulus[name]
             if self.faults.drop_frame():
                 self._n["can_tx_dropped_fault"] += 1
                 continue
@@ -218,6 +219,7 @@ class CanSide:
         self._rx_buf = np.zeros(RECORD_SIZE * MAX_BATCH * 16, dtype=np.uint8)
         self._rx_out = np.zeros(max(1, len(plan.signal_names)))
         self._rx_known = {}
+        self._rx_modulus = {name: self.codec.counter_modulus(name) for name in plan.frame_names}
         for k, name in enumerate(plan.frame_names):
             f = plan.frames[k]
             rows = tuple((plan.signal_names[j], j) for j in plan.rows(k))
@@ -237,8 +239,9 @@ class CanSide:
         return out
 
     def _count(self, key: str) -> None:
-        with self._lock:
-            self._n[key] += 1
+        # reception runs in the loop's thread, the only writer of these keys (the Modbus thread counts
+        # its own under the lock in _queue); a dict update is atomic under the GIL
+        self._n[key] += 1
 
     def _warn(self, kind: str, key: str, text: str) -> None:
         warn = getattr(self, "_rx_warn", None)
@@ -278,7 +281,7 @@ class CanSide:
                     self._count("can_rx_counter_repeated")
                     self._warn("can_rx_counter_repeated", name,
                                f"{name}: rolling counter {counter} repeated (stale frame)")
-                elif counter != (last + 1) % self.codec.counter_modulus(name):
+                elif counter != (last + 1) % self._rx_modulus[name]:
                     self._count("can_rx_counter_skipped")
                     self._warn("can_rx_counter_skipped", name,
                                f"{name}: rolling counter {last} -> {counter} (frames lost): taken")

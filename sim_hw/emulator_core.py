@@ -142,6 +142,9 @@ class EmulatorCore(CanSide):
         self._lock = threading.Lock()
         self._pending: dict[str, float] = {}
         self._commanded: dict[str, float] = {}
+        #: the received value last applied to the model, per command (cleared when the safe state or a
+        #: reset changes the model's commands behind it)
+        self._applied: dict[str, float] = {}
         self._n: Counter[str] = Counter()
         self._flags = dict.fromkeys(self.FLAGS, False)
         self._state = STATE["Init"]
@@ -323,17 +326,24 @@ class EmulatorCore(CanSide):
             self._queue({name: float(value)}, "modbus")
 
     def _apply_commands(self) -> None:
-        with self._lock:
-            pending, self._pending = self._pending, {}
-            reset, self._reset_requested = self._reset_requested, False
+        if self._pending or self._reset_requested:      # (read without the lock: a miss waits one tick)
+            with self._lock:
+                pending, self._pending = self._pending, {}
+                reset, self._reset_requested = self._reset_requested, False
+        else:
+            pending, reset = {}, False
         if reset:
             self._operator_reset()
         tripped = self._tripped()
+        applied = self._applied
         for name, value in pending.items():
             self._commanded[name] = value
             if tripped and name in self.LATCHED_COMMANDS:
                 self._n["commands_refused_safe_state"] += 1
                 continue
+            if applied.get(name) == value:              # the controller repeats its command every tick
+                continue
+            applied[name] = value
             self._set_model(name, self._clamp_command(name, value))
         if not tripped:
             self._state = STATE["Active"] if self._model_command(self.ENABLE) >= 0.5 else STATE["Standby"]
@@ -367,11 +377,13 @@ class EmulatorCore(CanSide):
         self._n[f"trip_{cause}"] += 1
         if first:
             self._n["safe_stops"] += 1
+            self._applied.clear()
             self._apply_safe_state()
             self._state = STATE["SafeStop"]
         log.warning("emulator: %s -> safe state (t = %.3f s)", cause, self.model.t)
 
     def _operator_reset(self) -> None:
+        self._applied.clear()
         self._flags = dict.fromkeys(self.FLAGS, False)
         self._hb_seen = False          # re-armed by the next heartbeat
         self._state = STATE["Standby"]
