@@ -98,6 +98,10 @@ class InlineIO(ThreadIO):
         if n:
             self.records.take(n, time.monotonic(), self._values, self._stamps, self._counts)
 
+    def forget_counters(self) -> None:
+        """Forget the rolling counters seen (after frames that waited unread in the queue)."""
+        self.records.last[:] = -1
+
     def snapshot(self, values: np.ndarray, stamps: np.ndarray) -> None:
         """Take what has arrived (no waiting), then copy the table out."""
         self.drain()

@@ -401,6 +401,8 @@ class WireStand(Stand):
         start = time.monotonic()
         end = start + 3.0 * longest + 0.05
         v, t = np.empty_like(self._rx_snap_v), np.empty_like(self._rx_snap_t)
+        self._io.snapshot(v, t)                 # the old frames out ...
+        self._io.forget_counters()              # ... and their rolling counters: no "lost" or "repeated" next
         while True:
             self._io.snapshot(v, t)
             if bool((t >= start).all()) or time.monotonic() > end:
