@@ -70,9 +70,9 @@ from multiprocessing import shared_memory
 from typing import Any, Iterable
 
 import numpy as np
-from numba import njit
 
 from drivers.modbus_map import RegisterMap
+from drivers.wire_inline import copy_pair
 from drivers.wire_io import INTAKE_COUNTERS
 
 from rig.analytics import ANALYTICS_OFF_ENV, disable_usage_analytics  # noqa: E402,F401  (re-exported)
@@ -99,14 +99,6 @@ _META = 4
 _ALIVE = 0
 _ERR_BYTES = 512
 _STATS_BYTES = 8192
-
-
-@njit(cache=True, _nrt=False)
-def _copy2(src_a, src_b, dst_a, dst_b):
-    """``dst_a[:] = src_a; dst_b[:] = src_b`` in one call (two np.copyto cost four times as much)."""
-    for i in range(src_a.shape[0]):
-        dst_a[i] = src_a[i]
-        dst_b[i] = src_b[i]
 
 
 @dataclass(frozen=True)
@@ -307,15 +299,15 @@ class ProcessIO:
         while True:
             s1 = int(hdr[_SEQ_CAN])         # the sequence words are read here, not in the kernel:
             if not s1 & 1:                  # a compiler may not assume the table changes under it
-                _copy2(v.can_v, v.can_t, values, stamps)
+                copy_pair(v.can_v, v.can_t, values, stamps)
                 if int(hdr[_SEQ_CAN]) == s1:
-                    _copy2(values, stamps, self._last_v, self._last_t)
+                    copy_pair(values, stamps, self._last_v, self._last_t)
                     return
             if end is None:
                 end = time.perf_counter() + SPIN_S
             elif time.perf_counter() > end:
                 self.torn_reads += 1
-                _copy2(self._last_v, self._last_t, values, stamps)
+                copy_pair(self._last_v, self._last_t, values, stamps)
                 return
 
     def _mb_positions(self, names: tuple[str, ...]) -> np.ndarray:
