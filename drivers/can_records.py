@@ -26,14 +26,17 @@ A test holds both to ``CanCodec`` / ``FrameIntake`` frame by frame
 """
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from numba import njit
 
 from drivers.can_plan import (F_CNT_LENGTH, F_EXTENDED, F_FIRST, F_COUNT, F_ID, F_LENGTH, F_MODULUS, PACK_OK,
                               S_INDEX, WRONG_LENGTH, _counter, _f64_bits, find_frame, pack_frame, unpack_frame)
-from drivers.can_unix import FRAME
+from drivers.can_unix import FRAME, MAX_BATCH
+from drivers.posix_calls import EAGAIN, errno, recv_nowait
 
-__all__ = ["pack_records", "intake_records", "RECORD_SIZE"]
+__all__ = ["pack_records", "intake_records", "recv_datagrams", "RECORD_SIZE"]
 
 RECORD_SIZE = FRAME.size            #: bytes per record (84)
 _DATA = 20                          #: offset of the data bytes in a record
@@ -41,6 +44,10 @@ _VERSION = 1
 _F_EXT, _F_RTR, _F_ERR = 0x01, 0x02, 0x04
 #: INTAKE_COUNTERS of drivers.wire_io, in that order
 (_RECEIVED, _IGNORED, _DECODE, _REPEATED, _SKIPPED, _UNKNOWN, _LENGTH, _RANGE) = range(8)
+#: recv_datagrams' report: bytes kept, datagrams read, datagrams refused, records kept, errno (0: drained);
+#: drain_intake's: also the records marked in ``status`` (something to explain)
+(D_BYTES, D_READ, D_BAD, D_RECORDS, D_ERRNO, D_MARKED) = range(6)
+_EINTR = 4
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -91,6 +98,55 @@ def pack_records(frames, sig_int, sig_real, ks, cmd_si, counters, stamp, out, co
         out[off + 19] = 0
         off += RECORD_SIZE
     return off
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def recv_datagrams(fd, buf, max_datagrams, report):
+    """:meth:`drivers.can_unix.UnixDatagramBus.drain_records`, compiled: every queued datagram of
+    socket ``fd`` into ``buf`` (uint8) without waiting.
+
+    The same rules: at most ``max_datagrams``, stop when ``buf`` has no room for a full batch, a
+    datagram that is not a whole number of version-1 records is refused (counted, not kept).  Fills
+    ``report`` (int64, indices ``D_*``); ``report[D_ERRNO]`` is 0 when the queue was drained, else
+    the system's error number (the caller raises).
+    """
+    room = RECORD_SIZE * MAX_BATCH
+    base = buf.ctypes.data
+    off = read = bad = records = err = 0
+    while read < max_datagrams and buf.shape[0] - off >= room:
+        k = recv_nowait(fd, base + off, room)
+        if k < 0:
+            e = errno()
+            if e == _EINTR:
+                continue
+            if e != EAGAIN:
+                err = e
+            break
+        read += 1
+        n, rest = k // RECORD_SIZE, k % RECORD_SIZE
+        if rest or n == 0 or buf[off] != _VERSION:
+            bad += 1
+            continue
+        records += n
+        off += k
+    report[D_BYTES], report[D_READ], report[D_BAD], report[D_RECORDS], report[D_ERRNO] = off, read, bad, records, err
+    return off
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def drain_intake(fd, max_datagrams, report, frames, sig_int, sig_real, lookup, accept, buf, now, values, stamps,
+                 last_counter, counts, refused, status, detail):
+    """:func:`recv_datagrams` then :func:`intake_records` in one call; returns the records taken."""
+    nbytes = recv_datagrams(fd, buf, max_datagrams, report)
+    report[D_MARKED] = 0
+    if nbytes == 0:
+        return 0
+    taken = intake_records(frames, sig_int, sig_real, lookup, accept, buf, nbytes, now, values, stamps,
+                           last_counter, counts, refused, status, detail)
+    for r in range(report[D_RECORDS]):
+        if status[r] >= 0:
+            report[D_MARKED] += 1
+    return taken
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -181,7 +237,6 @@ class RecordIntake:
 
     def __init__(self, codec, frames: dict[str, list[str]], signals: list[str], logger) -> None:
         from drivers.can_plan import CanPlan
-        from drivers.can_unix import MAX_BATCH
         from drivers.wire_io import INTAKE_COUNTERS, WarnLimiter
 
         self.codec = codec
@@ -196,8 +251,13 @@ class RecordIntake:
         self.detail = np.zeros(MAX_BATCH * 64, dtype=np.int64)
         self.kinds = INTAKE_COUNTERS
         self.warn = WarnLimiter(logger)
+        self.report = np.zeros(6, dtype=np.int64)
         n = len(signals)
         self.take(0, 0.0, np.zeros(n), np.zeros(n), np.zeros(len(INTAKE_COUNTERS), dtype=np.int64))
+        recv_datagrams(-1, self.buf, 0, self.report)            # load both kernels now
+        drain_intake(-1, 0, self.report, plan.frames, plan.sig_int, plan.sig_real, plan.lookup, self.accept,
+                     self.buf, 0.0, np.zeros(n), np.zeros(n), self.last, np.zeros(len(INTAKE_COUNTERS), np.int64),
+                     self.refused, self.status, self.detail)
 
     def take(self, nbytes: int, now: float, values: np.ndarray, stamps: np.ndarray, counts: np.ndarray) -> int:
         """Take ``self.buf[:nbytes]`` (filled by ``drain_records``); returns the records taken."""
@@ -207,6 +267,25 @@ class RecordIntake:
         bad = np.flatnonzero(self.status[:nbytes // RECORD_SIZE] >= 0)
         for r in bad:
             self._explain(int(r), now)
+        return taken
+
+    def drain(self, fd: int, now: float, values: np.ndarray, stamps: np.ndarray, counts: np.ndarray) -> int:
+        """Drain socket ``fd`` (a ``rig_unix`` bus's :meth:`fileno`) and take what came, in one kernel call;
+        :attr:`report` tells what was read (indices ``D_*``).  Returns the records taken.
+
+        Raises:
+            OSError: The socket failed (not: nothing queued).
+        """
+        p = self.plan
+        taken = drain_intake(fd, 64, self.report, p.frames, p.sig_int, p.sig_real, p.lookup, self.accept, self.buf,
+                             now, values, stamps, self.last, counts, self.refused, self.status, self.detail)
+        rep = self.report
+        if rep[D_ERRNO]:
+            raise OSError(int(rep[D_ERRNO]), os.strerror(int(rep[D_ERRNO])))
+        if rep[D_MARKED]:
+            bad = np.flatnonzero(self.status[:rep[D_RECORDS]] >= 0)
+            for r in bad:
+                self._explain(int(r), now)
         return taken
 
     def _explain(self, r: int, now: float) -> None:

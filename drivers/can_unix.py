@@ -464,6 +464,12 @@ class UnixDatagramBus(BusABC):
             off += k
         return off, read
 
+    def count_drained(self, frames: int, bad_datagrams: int) -> None:
+        """Count what a compiled drain of :meth:`fileno` read (:func:`drivers.can_records.recv_datagrams`),
+        as :meth:`drain_records` counts its own reads."""
+        self._received += frames
+        self._bad_frames += bad_datagrams
+
     def _decode(self, datagram: bytes) -> Message | None:
         if len(datagram) != FRAME.size or datagram[0] != _VERSION:
             self._bad_frames += 1

@@ -2,9 +2,10 @@
 
 On ``rig_unix`` the frames of a tick arrive as one datagram
 (:meth:`drivers.can_unix.UnixDatagramBus.send_records`) and are taken by one
-compiled call (:class:`drivers.can_records.RecordIntake`), so draining the
-socket at the start of each tick -- ros2_control's read -> update -> write --
-costs a system call and a few microseconds, less than a helper process that
+compiled call (:class:`drivers.can_records.RecordIntake`), and the socket's
+reads are made inside that call too (:mod:`drivers.posix_calls`), so draining
+the socket at the start of each tick -- ros2_control's read -> update -> write
+-- costs one kernel call and its system calls, less than a helper process that
 wakes for every datagram and a shared-memory table between the two
 (measured on the emulated rig: see docs/benchmarks.md).  The latest-value
 table lives in this process; no lock is needed because only the loop's thread
@@ -29,8 +30,9 @@ import numpy as np
 from numba import njit
 
 from drivers.can_codec import CanCodec
-from drivers.can_records import RecordIntake
+from drivers.can_records import D_BAD, D_READ, D_RECORDS, RecordIntake
 from drivers.modbus_map import RegisterMap
+from drivers.posix_calls import AVAILABLE as POSIX_CALLS
 from drivers.wire_io import INTAKE_COUNTERS, FrameIntake, ThreadIO
 
 __all__ = ["InlineIO", "MB_REFRESH_S"]
@@ -71,6 +73,8 @@ class InlineIO(ThreadIO):
                  register_map: RegisterMap) -> None:
         super().__init__(FrameIntake(codec, frames, signals), bus, register_map)
         self.records = RecordIntake(codec, frames, signals, log)
+        #: the receive socket drained by one compiled call (drivers.posix_calls), or -1: drain_records
+        self._rx_fd = bus.fileno() if POSIX_CALLS and hasattr(bus, "count_drained") else -1
         self._mb_next = 0.0
         self._mb_stamp = np.full(len(self._mb_names), -np.inf)
         copy_pair(self._values, self._stamps, self._values.copy(), self._stamps.copy())   # load it now
@@ -90,13 +94,19 @@ class InlineIO(ThreadIO):
         if self._error is not None:
             return
         try:
-            n, _ = self.bus.drain_records(self.records.buf)
+            if self._rx_fd < 0:
+                n, _ = self.bus.drain_records(self.records.buf)
+                if n:
+                    self.records.take(n, time.monotonic(), self._values, self._stamps, self._counts)
+                return
+            self.records.drain(self._rx_fd, time.monotonic(), self._values, self._stamps, self._counts)
         except (can.CanError, OSError, ValueError) as exc:
             self._error = f"CAN receive failed: {exc}"
             log.error("CAN receive failed: %s", exc)
             return
-        if n:
-            self.records.take(n, time.monotonic(), self._values, self._stamps, self._counts)
+        rep = self.records.report
+        if rep[D_READ]:
+            self.bus.count_drained(int(rep[D_RECORDS]), int(rep[D_BAD]))
 
     def forget_counters(self) -> None:
         """Forget the rolling counters seen (after frames that waited unread in the queue)."""

@@ -178,3 +178,77 @@ def test_record_intake_warns_with_frame_intakes_words(caplog):
     assert "5 data bytes" in text or "length" in text
     assert "hst/pressure = 6.5" in text and "outside the DBC range" in text
     assert values[signals.index("em/speed")] == pytest.approx(10.0, abs=0.125 * 3.1416 / 30)   # one DBC bit
+
+
+def _bus_pair(tmp_path):
+    from drivers.can_unix import UnixDatagramBus
+
+    rx = UnixDatagramBus(channel=str(tmp_path / "ch"))
+    tx = UnixDatagramBus(channel=str(tmp_path / "ch"), receive=False)
+    return rx, tx
+
+
+def test_the_compiled_drain_reads_what_drain_records_reads(tmp_path):
+    """Same datagrams through the Python drain and the compiled one: same bytes, same refusals, same counts."""
+    from drivers.can_records import D_BAD, D_BYTES, D_ERRNO, D_READ, D_RECORDS, recv_datagrams
+
+    rx, tx = _bus_pair(tmp_path)
+    try:
+        rng = np.random.default_rng(5)
+        sizes = [1, 3, 16, 2, 1, 7]
+        datagrams = [b"".join(FRAME.pack(1, 0, 0, int(rng.integers(0, 0x7FF)), 1.5, 8, rng.bytes(8))
+                              for _ in range(n)) for n in sizes]
+        datagrams.insert(2, datagrams[0][:50])                    # not a whole record: refused
+        datagrams.insert(4, b"\x02" + datagrams[0][1:])           # a record of another version: refused
+        for d in datagrams:
+            tx._deliver(d, max(1, len(d) // RECORD_SIZE), 1.0)
+        ref = np.zeros(RECORD_SIZE * 16 * 64, dtype=np.uint8)
+        n_ref, read_ref = rx.drain_records(ref)
+        counts_ref = rx.stats()
+        for d in datagrams:
+            tx._deliver(d, max(1, len(d) // RECORD_SIZE), 1.0)
+        got, report = np.zeros_like(ref), np.zeros(6, dtype=np.int64)
+        assert recv_datagrams(rx.fileno(), got, 64, report) == n_ref
+        assert (report[D_BYTES], report[D_READ], report[D_BAD]) == (n_ref, read_ref, 2)
+        assert report[D_RECORDS] == sum(sizes) and report[D_ERRNO] == 0
+        np.testing.assert_array_equal(got[:n_ref], ref[:n_ref])
+        rx.count_drained(int(report[D_RECORDS]), int(report[D_BAD]))
+        counts = rx.stats()
+        assert counts["received"] == 2 * counts_ref["received"] and counts["bad_frames"] == 2 * counts_ref["bad_frames"]
+        assert recv_datagrams(rx.fileno(), got, 64, report) == 0 and report[D_ERRNO] == 0   # drained: EAGAIN
+        assert recv_datagrams(10_000, got, 64, report) == 0 and report[D_ERRNO] == 9         # EBADF is reported
+    finally:
+        rx.shutdown()
+        tx.shutdown()
+
+
+def test_record_intake_drain_takes_what_take_takes(tmp_path):
+    """RecordIntake.drain (socket read and intake in one kernel) against drain_records + take."""
+    codec = _codec("a7v_zm44_kes")
+    frames = _stand_frames(codec)
+    signals = [s for sigs in frames.values() for s in sigs]
+    ref, got = RecordIntake(codec, frames, signals, _QUIET), RecordIntake(codec, frames, signals, _QUIET)
+    rx, tx = _bus_pair(tmp_path)
+    rng = np.random.default_rng(3)
+    stream = _stream(codec, rng, 600)
+    arrays = lambda: (np.full(len(signals), np.nan), np.full(len(signals), -np.inf),
+                      np.zeros(len(INTAKE_COUNTERS), dtype=np.int64))
+    (rv, rt, rc), (gv, gt, gc) = arrays(), arrays()
+    try:
+        for start in range(0, len(stream), 12):
+            data = b"".join(_record(m) for m in stream[start:start + 12])
+            now = 10.0 + start * 1e-3
+            tx._deliver(data, len(data) // RECORD_SIZE, 1.0)
+            n, _ = rx.drain_records(ref.buf)
+            ref.take(n, now, rv, rt, rc)
+            tx._deliver(data, len(data) // RECORD_SIZE, 1.0)
+            got.drain(rx.fileno(), now, gv, gt, gc)
+            np.testing.assert_array_equal(gv, rv)
+            np.testing.assert_array_equal(gt, rt)
+            np.testing.assert_array_equal(gc, rc)
+        assert rc[INTAKE_COUNTERS.index("counter_repeated")] > 0 and rc[INTAKE_COUNTERS.index("unknown_id")] > 0
+        with pytest.raises(OSError):
+            got.drain(10_000, 0.0, gv, gt, gc)              # a closed descriptor: the error is raised
+    finally:
+        rx.shutdown()
+        tx.shutdown()
