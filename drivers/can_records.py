@@ -34,9 +34,9 @@ from numba import njit
 from drivers.can_plan import (F_CNT_LENGTH, F_EXTENDED, F_FIRST, F_COUNT, F_ID, F_LENGTH, F_MODULUS, PACK_OK,
                               S_INDEX, WRONG_LENGTH, _counter, _f64_bits, find_frame, pack_frame, unpack_frame)
 from drivers.can_unix import FRAME, MAX_BATCH
-from drivers.posix_calls import EAGAIN, errno, recv_nowait
+from drivers.posix_calls import EAGAIN, errno, recv_nowait, send_nowait
 
-__all__ = ["pack_records", "intake_records", "recv_datagrams", "RECORD_SIZE"]
+__all__ = ["pack_records", "pack_send", "intake_records", "recv_datagrams", "RECORD_SIZE"]
 
 RECORD_SIZE = FRAME.size            #: bytes per record (84)
 _DATA = 20                          #: offset of the data bytes in a record
@@ -98,6 +98,26 @@ def pack_records(frames, sig_int, sig_real, ks, cmd_si, counters, stamp, out, co
         out[off + 19] = 0
         off += RECORD_SIZE
     return off
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def pack_send(frames, sig_int, sig_real, ks, cmd_si, counters, stamp, out, codes, fds, errors):
+    """:func:`pack_records`, then the records as one datagram to each socket of ``fds`` (int64) without
+    waiting: ``errors[i]`` is 0 where it went, else the error number (``EAGAIN``: the peer's queue is
+    full; the caller finishes those, :meth:`drivers.can_unix.UnixDatagramBus.settle_sent`).  Nothing
+    is sent unless every frame packed.  Returns the bytes packed."""
+    size = pack_records(frames, sig_int, sig_real, ks, cmd_si, counters, stamp, out, codes)
+    if size != ks.shape[0] * RECORD_SIZE:
+        return size
+    base = out.ctypes.data
+    for i in range(fds.shape[0]):
+        errors[i] = 0
+        while send_nowait(fds[i], base, size) < 0:
+            e = errno()
+            if e != _EINTR:
+                errors[i] = e
+                break
+    return size
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)

@@ -70,6 +70,7 @@ from typing import Any
 from can import BusABC, CanInitializationError, CanOperationError, Message
 from can.bus import CanProtocol
 from can.typechecking import AutoDetectedConfig, CanFilters
+import numpy as np
 
 __all__ = ["UnixDatagramBus", "FRAME", "MAX_BATCH", "WARN_INTERVAL_S", "default_base_dir", "channel_dir"]
 
@@ -210,6 +211,8 @@ class UnixDatagramBus(BusABC):
         self.channel_info = f"rig_unix channel {self._dir} (socket {self._name})"
         self._lock = threading.Lock()
         self._peers: dict[str, socket.socket] = {}
+        self._fd_names: tuple[str, ...] = ()         # peer_fds: the names of self._fds, in order
+        self._fds = np.zeros(0, dtype=np.int64)
         self._congested: set[str] = set()
         self._dir_mtime = -1
         self._scan_racy = True
@@ -266,6 +269,7 @@ class UnixDatagramBus(BusABC):
         sock = self._peers.pop(name, None)
         if sock is not None:
             sock.close()
+            self._fd_names, self._fds = (), np.zeros(0, dtype=np.int64)    # peer_fds: a new array
         self._congested.discard(name)
 
     def _remove_stale(self, name: str) -> None:
@@ -324,34 +328,88 @@ class UnixDatagramBus(BusABC):
             except OSError as exc:
                 raise CanOperationError(f"rig_unix: channel {self._dir} unreadable: {exc}") from exc
             self._counts["sent"] += frames
-            deadline: float | None = None
+            deadline: list[float] = []
             for name, sock in list(self._peers.items()):
-                while True:
-                    try:
-                        sock.send(datagram)
-                    except BlockingIOError:
-                        if name in self._congested:
-                            self._drop_full(name, frames)
-                            break
-                        if deadline is None:
-                            deadline = time.monotonic() + bound
-                        left = deadline - time.monotonic()
-                        if left <= 0.0:
-                            self._drop_full(name, frames)
-                            break
-                        self._counts["waits"] += 1
-                        waiter = select.poll()  # woken when the peer reads (unix_dgram_poll)
-                        waiter.register(sock, select.POLLOUT)
-                        waiter.poll(left * 1000.0)
-                        continue
-                    except OSError as exc:
-                        if exc.errno in _GONE:
-                            self._remove_stale(name)
-                            break
-                        raise CanOperationError(f"rig_unix: send to {name} failed: {exc}") from exc
+                self._deliver_one(name, sock, datagram, frames, bound, deadline)
+
+    def _deliver_one(self, name: str, sock: socket.socket, datagram, frames: int, bound: float,
+                     deadline: list[float]) -> None:
+        """One peer's copy: a full queue is waited for up to ``bound`` [s] (one deadline shared by the
+        peers of one send, kept in ``deadline``), a congested peer's frames are dropped at once."""
+        while True:
+            try:
+                sock.send(datagram)
+            except BlockingIOError:
+                if name in self._congested:
+                    self._drop_full(name, frames)
+                    return
+                if not deadline:
+                    deadline.append(time.monotonic() + bound)
+                left = deadline[0] - time.monotonic()
+                if left <= 0.0:
+                    self._drop_full(name, frames)
+                    return
+                self._counts["waits"] += 1
+                waiter = select.poll()  # woken when the peer reads (unix_dgram_poll)
+                waiter.register(sock, select.POLLOUT)
+                waiter.poll(left * 1000.0)
+                continue
+            except OSError as exc:
+                if exc.errno in _GONE:
+                    self._remove_stale(name)
+                    return
+                raise CanOperationError(f"rig_unix: send to {name} failed: {exc}") from exc
+            self._counts["delivered"] += frames
+            self._congested.discard(name)
+            return
+
+    # ------------------------------------------------------- compiled send
+    def peer_fds(self) -> np.ndarray:
+        """The peers' socket descriptors (int64), for a kernel that sends without waiting
+        (:func:`drivers.can_records.pack_send`); the peer list is refreshed as :meth:`send` does.
+        The same array object until the peers change; pass it back to :meth:`settle_sent`.
+
+        Raises:
+            CanOperationError: The bus is shut down or its channel directory unreadable.
+        """
+        if not self._open:
+            raise CanOperationError("rig_unix: cannot send on a closed bus")
+        with self._lock:
+            try:
+                self._refresh_peers()
+            except OSError as exc:
+                raise CanOperationError(f"rig_unix: channel {self._dir} unreadable: {exc}") from exc
+            names = tuple(self._peers)
+            if names != self._fd_names:
+                self._fd_names = names
+                self._fds = np.array([self._peers[n].fileno() for n in names], dtype=np.int64)
+            return self._fds
+
+    def settle_sent(self, records, frames: int, fds: np.ndarray, errors: np.ndarray,
+                    timeout: float | None = None) -> None:
+        """Count a compiled send of ``records`` (``frames`` records) to the peers ``fds`` of
+        :meth:`peer_fds`, and finish the peers it could not serve: ``errors[i]`` is 0 where the
+        datagram went, else the error number; a full queue (``EAGAIN``) is then waited for and
+        counted as :meth:`send_records` does, a peer that is gone is removed.
+
+        Raises:
+            CanOperationError: A send failed otherwise.
+        """
+        bound = self.full_wait_s if timeout is None else max(0.0, float(timeout))
+        with self._lock:
+            self._counts["sent"] += frames
+            if fds is not self._fds:            # the peers changed since: send the slow way
+                for name, sock in list(self._peers.items()):
+                    self._deliver_one(name, sock, records, frames, bound, [])
+                return
+            deadline: list[float] = []
+            for i, name in enumerate(self._fd_names):
+                if errors[i] == 0:
                     self._counts["delivered"] += frames
-                    self._congested.discard(name)
-                    break
+                    if self._congested:
+                        self._congested.discard(name)
+                elif name in self._peers:
+                    self._deliver_one(name, self._peers[name], records, frames, bound, deadline)
 
     def _drop_full(self, name: str, frames: int = 1) -> None:
         if name not in self._congested:

@@ -122,7 +122,8 @@ from numba import njit
 
 from drivers.can_codec import CanCodec
 from drivers.can_plan import PACK_OK, CanPlan
-from drivers.can_records import RECORD_SIZE, pack_records
+from drivers.can_records import RECORD_SIZE, pack_records, pack_send
+from drivers.posix_calls import AVAILABLE as POSIX_CALLS
 from drivers.modbus_map import RegisterMap
 from drivers.wire_inline import InlineIO
 from drivers.wire_io import FrameIntake, ThreadIO, WireIO
@@ -305,9 +306,14 @@ class WireStand(Stand):
         self._tx_buf = np.zeros(2 * RECORD_SIZE, dtype=np.uint8)
         self._tx_views = {n: (self._tx_ks[:n], self._tx_counters[:n], self._tx_codes[:n]) for n in (0, 1, 2)}
         self._tx_records = False
-        p = self._tx_plan                       # load the kernel now: its first call costs 0.1-0.3 s
+        self._tx_fds = False                    # packed and sent by one kernel (drivers.posix_calls)
+        self._tx_errors = np.zeros(4, dtype=np.int64)
+        p = self._tx_plan                       # load the kernels now: a first call costs 0.1-0.3 s
         pack_records(p.frames, p.sig_int, p.sig_real, self._tx_ks[:0], self._tx_vec, self._tx_counters[:0], 0.0,
                      self._tx_buf, self._tx_codes[:0])
+        if POSIX_CALLS:
+            pack_send(p.frames, p.sig_int, p.sig_real, self._tx_ks[:0], self._tx_vec, self._tx_counters[:0], 0.0,
+                      self._tx_buf, self._tx_codes[:0], np.zeros(0, dtype=np.int64), self._tx_errors)
 
     # ------------------------------------------------------------------ lifecycle
     def _on_configure(self) -> None:
@@ -320,6 +326,7 @@ class WireStand(Stand):
         except (can.CanError, OSError, ValueError, ImportError) as exc:
             raise DriverError(f"cannot open CAN {self.can_interface}:{self.can_channel}: {exc}") from exc
         self._tx_records = hasattr(self._bus, "send_records")
+        self._tx_fds = POSIX_CALLS and hasattr(self._bus, "peer_fds")
         try:
             if process:
                 from drivers.wire_io_process import ProcessIO
@@ -492,7 +499,8 @@ class WireStand(Stand):
 
     def _send_frames(self, frames: list[str]) -> None:
         """The tick's frames (the command, and the heartbeat when due) packed by the compiled codec, one
-        datagram on ``rig_unix`` (one place in the stand's receive queue), frame by frame elsewhere.
+        datagram on ``rig_unix`` (one place in the stand's receive queue; packed and sent to every peer by one
+        kernel call, :func:`drivers.can_records.pack_send`), frame by frame elsewhere.
 
         Raises:
             ValueError: A command outside its DBC range (more than half a bit), naming it.
@@ -506,14 +514,23 @@ class WireStand(Stand):
             self._tx_counters[m] = self._tx_counter[frame]
             self._tx_counter[frame] += 1
         ks, counters, codes = self._tx_views[n]
-        size = pack_records(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, time.time(), self._tx_buf,
-                            codes)
+        if self._tx_fds:
+            fds = self._bus.peer_fds()
+            if fds.shape[0] > self._tx_errors.shape[0]:
+                self._tx_errors = np.zeros(fds.shape[0], dtype=np.int64)
+            size = pack_send(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, time.time(), self._tx_buf,
+                             codes, fds, self._tx_errors)
+        else:
+            size = pack_records(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, time.time(),
+                                self._tx_buf, codes)
         if size != n * RECORD_SIZE:
             j = int(next(c for c in self._tx_codes[:n] if c != PACK_OK))
             name = plan.signal_names[j] if j >= 0 else "?"
             raise ValueError(f"{name} = {vec[plan.index[name]]:g} is outside its DBC range" if j >= 0
                              else "frame buffer too short")
-        if self._tx_records:
+        if self._tx_fds:
+            self._bus.settle_sent(self._tx_buf[:size], n, fds, self._tx_errors, timeout=self.send_timeout_s)
+        elif self._tx_records:
             self._bus.send_records(self._tx_buf[:size], timeout=self.send_timeout_s)
         else:
             for off in range(0, size, RECORD_SIZE):

@@ -252,3 +252,88 @@ def test_record_intake_drain_takes_what_take_takes(tmp_path):
     finally:
         rx.shutdown()
         tx.shutdown()
+
+
+def _pack_send_args(codec: CanCodec, rng: np.random.Generator):
+    frames = [f for f in codec.frame_names()][:3]
+    layout = tuple(sorted({n for f in frames for n in codec.frame_signals(f)}))
+    plan = CanPlan(codec, layout)
+    vec = np.zeros(len(layout))
+    for f in frames:
+        for n, v in _random_values(codec, f, rng).items():
+            vec[plan.index[n]] = v
+    ks = np.array([plan.frame(f) for f in frames], dtype=np.int64)
+    counters = rng.integers(0, 16, len(frames)).astype(np.int64)
+    return plan, ks, vec, counters
+
+
+def test_the_compiled_send_delivers_what_send_records_delivers(tmp_path):
+    """pack_send + settle_sent against pack_records + send_records: same datagram to every peer, same counts."""
+    from drivers.can_records import pack_send
+    from drivers.can_unix import UnixDatagramBus
+
+    ch = str(tmp_path / "ch")
+    rx1, rx2 = UnixDatagramBus(channel=ch), UnixDatagramBus(channel=ch)
+    tx_ref, tx = UnixDatagramBus(channel=ch, receive=False), UnixDatagramBus(channel=ch, receive=False)
+    rng = np.random.default_rng(11)
+    try:
+        for _ in range(5):
+            plan, ks, vec, counters = _pack_send_args(_codec("a7v_zm44_kes"), rng)
+            n = ks.shape[0]
+            ref, got = np.zeros(RECORD_SIZE * n, dtype=np.uint8), np.zeros(RECORD_SIZE * n, dtype=np.uint8)
+            codes, errors = np.zeros(n, dtype=np.int64), np.zeros(4, dtype=np.int64)
+            size = pack_records(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, 2.5, ref, codes)
+            tx_ref.send_records(ref[:size])
+            fds = tx.peer_fds()
+            assert fds.shape[0] == 2
+            assert pack_send(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, 2.5, got, codes, fds,
+                             errors) == size
+            assert (errors[:2] == 0).all()
+            tx.settle_sent(got[:size], n, fds, errors)
+            np.testing.assert_array_equal(got, ref)
+            for rx in (rx1, rx2):
+                buf = np.zeros(RECORD_SIZE * 16 * 4, dtype=np.uint8)
+                k, datagrams = rx.drain_records(buf)
+                assert datagrams == 2 and k == 2 * size
+                assert bytes(buf[:size]) == bytes(buf[size:k]) == bytes(ref[:size])
+        assert tx.stats() == tx_ref.stats()
+        assert tx.stats()["delivered"] == 2 * tx.stats()["sent"]
+    finally:
+        for b in (rx1, rx2, tx_ref, tx):
+            b.shutdown()
+
+
+def test_a_full_or_gone_peer_of_the_compiled_send_is_settled_as_send_records_settles_it(tmp_path):
+    """EAGAIN from a peer whose queue is full: dropped and counted after the bound; a peer gone: removed."""
+    from drivers.can_records import pack_send
+    from drivers.can_unix import UnixDatagramBus
+
+    ch = str(tmp_path / "ch")
+    slow, gone = UnixDatagramBus(channel=ch), UnixDatagramBus(channel=ch)
+    tx = UnixDatagramBus(channel=ch, receive=False, full_wait_s=0.01)
+    plan, ks, vec, counters = _pack_send_args(_codec("a7v_zm44_kes"), np.random.default_rng(2))
+    n = ks.shape[0]
+    buf, codes, errors = np.zeros(RECORD_SIZE * n, dtype=np.uint8), np.zeros(n, dtype=np.int64), np.zeros(4, np.int64)
+    try:
+        first = tx.peer_fds()
+        assert first.shape[0] == 2
+        gone._rx.close()                  # a peer that died: its socket file stays, a send is refused
+        sent = 0
+        while True:                                      # fill `slow`'s queue until the kernel sees EAGAIN
+            fds = tx.peer_fds()
+            pack_send(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, 1.0, buf, codes, fds, errors)
+            tx.settle_sent(buf, n, fds, errors)
+            sent += 1
+            if tx.stats()["dropped_full"]:
+                break
+            assert sent < 1000
+        stats = tx.stats()
+        assert stats["sent"] == sent * n
+        assert stats["delivered"] + stats["dropped_full"] == stats["sent"]       # nothing lost silently
+        assert stats["dropped_full"] == n and stats["peers"] == 1
+        assert stats["dropped_peers_gone"] == 1 and stats["stale_removed"] == 1
+        assert tx.peer_fds() is not first and tx.peer_fds().shape[0] == 1      # the peers changed: a new array
+        assert tx.peer_fds() is tx.peer_fds()                                   # ... kept while they stay
+    finally:
+        for b in (slow, gone, tx):
+            b.shutdown()
