@@ -142,9 +142,8 @@ class Stand(ABC):
         """Send commands (ACTIVE only); unknown names are refused."""
         if self.state is not Lifecycle.ACTIVE:
             raise DriverError(f"write() refused: the stand is {self.state.value}, not active")
-        unknown = set(commands) - self._command_names
-        if unknown:
-            raise DriverError(f"not commands of this stand: {sorted(unknown)}")
+        if not commands.keys() <= self._command_names:
+            raise DriverError(f"not commands of this stand: {sorted(set(commands) - self._command_names)}")
         self._write(t, period, commands)
 
     def safe_state(self) -> None:
