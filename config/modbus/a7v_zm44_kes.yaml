@@ -45,7 +45,11 @@
 #  A write must cover whole values: half of a float32 is refused (02).
 #
 #  Polling.  The master polls every register at its device's poll_period_s
-#  (or the register's own).  Commands are read back at the same rate.
+#  (or the register's own).  Commands (rw) are read back every 0.1 s (chosen:
+#  the readback confirms that the device holds what was written -- the EM
+#  drive ramps over seconds, a valve switches in tens of ms -- so 10 Hz is
+#  ample; at the devices' 50 Hz the readbacks were 3 of the 7 requests of a
+#  20 ms poll, ~150 of ~360 round trips per second).
 # =============================================================================
 
 document: A7V/ZM44 + KES stand, slow I/O over Modbus TCP
@@ -77,6 +81,7 @@ devices:
         type: bool
         unit: "-"
         access: rw
+        poll_period_s: 0.1        # a readback (see "Polling" above)
         range: [0, 1]
         description: run enable; 0 = coast to stop (the drive ramps down on its own)
 
@@ -87,6 +92,7 @@ devices:
         type: float32
         unit: rpm
         access: rw
+        poll_period_s: 0.1        # a readback (see "Polling" above)
         range: [0, 3000]
         description: speed setpoint (40001 high word, 40002 low word)
 
@@ -139,6 +145,7 @@ devices:
         type: bool
         unit: "-"
         access: rw
+        poll_period_s: 0.1        # a readback (see "Polling" above)
         range: [0, 1]
         description: directional valve PX10 (9) reversed, regime B (1)
 
@@ -149,6 +156,7 @@ devices:
         type: bool
         unit: "-"
         access: rw
+        poll_period_s: 0.1        # a readback (see "Polling" above)
         range: [0, 1]
         description: directional valve PX06 (8) energised (1) = control valve 7 in its regime-B connection
 
