@@ -36,6 +36,7 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
 from pymodbus.pdu import ModbusPDU
@@ -98,6 +99,12 @@ class ModbusPoller:
         self._groups = plan_reads(register_map)
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[float, float]] = {}
+        #: the same newest values as arrays, for a compiled reader in another thread (:meth:`table`)
+        self.table_names = tuple(register_map.signals)
+        self._table_pos = {n: i for i, n in enumerate(self.table_names)}
+        self.table_v = np.full(len(self.table_names), math.nan)
+        self.table_t = np.full(len(self.table_names), -math.inf)
+        self.table_seq = np.zeros(1, dtype=np.int64)
         self._pending: dict[str, tuple[MappedSignal, list, int]] = {}
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -177,6 +184,14 @@ class ModbusPoller:
                     values[i], ages[i] = math.nan, math.inf
                 else:
                     values[i], ages[i] = entry[0], now - entry[1]
+
+    def table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(seq, values, stamps)``: the newest SI value and arrival stamp [s, ``time.monotonic``] of
+        every signal of the map (order :attr:`table_names`; NaN and -inf before the first read),
+        written by the poller's thread with ``seq[0]`` odd while it writes.  A reader that holds the
+        GIL throughout (a numba kernel) and sees ``seq[0]`` even reads one consistent table without
+        the lock (:meth:`drivers.wire_io.RangeGuard.take_table`)."""
+        return self.table_seq, self.table_v, self.table_t
 
     def write(self, name: str, si_value: float) -> None:
         """Queue a write; returns at once.  A newer value for the same signal replaces it.
@@ -323,8 +338,12 @@ class ModbusPoller:
                         self._n["io_errors"] += 1
                     log.warning("Modbus: cannot decode %s from %r: %s", s.name, data, exc)
             with self._lock:
+                seq, pos, tv, tt = self.table_seq, self._table_pos, self.table_v, self.table_t
+                seq[0] += 1                          # odd: the table is being written
                 for name, value in decoded:
                     self._latest[name] = (value, stamp)
+                    tv[pos[name]], tt[pos[name]] = value, stamp
+                seq[0] += 1
         return True
 
     def _call(self, fn: Any, *args: Any, **kwargs: Any) -> ModbusPDU | None:

@@ -77,6 +77,8 @@ class InlineIO(ThreadIO):
         self._rx_fd = bus.fileno() if POSIX_CALLS and hasattr(bus, "count_drained") else -1
         self._mb_next = 0.0
         self._mb_stamp = np.full(len(self._mb_names), -np.inf)
+        self._mb_src = np.array([self.poller.table_names.index(n) for n in self._mb_names], dtype=np.int64)
+        self.guard.take_table(*self.poller.table(), self._mb_src[:0], self._mb_v[:0], self._mb_stamp[:0])  # load it
         copy_pair(self._values, self._stamps, self._values.copy(), self._stamps.copy())   # load it now
         _ages(0.0, self._mb_stamp, np.zeros(0, dtype=np.int64), self._mb_v, np.zeros(0), np.zeros(0))
 
@@ -119,12 +121,10 @@ class InlineIO(ThreadIO):
 
     def mb_latest_into(self, names: tuple[str, ...], values: np.ndarray, ages: np.ndarray) -> None:
         now = time.monotonic()
-        if now >= self._mb_next:
-            self._mb_next = now + MB_REFRESH_S
-            v, a = self._mb_v.copy(), self._mb_t.copy()
-            super().mb_latest_into(self._mb_names, v, a)
-            self._mb_v[:] = v
-            np.subtract(now, a, out=self._mb_stamp)
+        if now >= self._mb_next:                # the poller's table, without its lock (a kernel holds the GIL)
+            seq, tv, tt = self.poller.table()
+            if self.guard.take_table(seq, tv, tt, self._mb_src, self._mb_v, self._mb_stamp):
+                self._mb_next = now + MB_REFRESH_S  # (not taken while the poller writes it: the next tick)
         pos = self._mb_pos_cache.get(names)
         if pos is None:
             pos = np.array([self._mb_pos[n] for n in names], dtype=np.int64)

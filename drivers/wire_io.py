@@ -70,6 +70,7 @@ from typing import Any, Protocol, Sequence
 
 import can
 import numpy as np
+from numba import njit
 
 from drivers.can_codec import CanCodec, DecodeError
 from drivers.modbus_map import RegisterMap
@@ -162,6 +163,7 @@ class RangeGuard:
         self._good_v = np.full(n, math.nan)
         self._good_t = np.full(n, -math.inf)
         self._seen_t = np.full(n, -math.inf)
+        self._fresh_bad: np.ndarray | None = None
         self.count = 0
 
     @classmethod
@@ -208,6 +210,50 @@ class RangeGuard:
         if bad.any():
             values[bad] = self._good_v[bad]
             stamps[bad] = self._good_t[bad]
+
+
+    def take_table(self, seq: np.ndarray, src_v: np.ndarray, src_t: np.ndarray, src_idx: np.ndarray,
+                   values: np.ndarray, stamps: np.ndarray) -> bool:
+        """:meth:`apply` to the rows ``src_idx`` of a table another thread writes (:meth:`ModbusPoller.table`),
+        read in one compiled call into ``values``/``stamps`` (guard order); the stamps are exact, so no
+        bounds.  Returns False (nothing taken) while the writer is in the middle of an update."""
+        if self._fresh_bad is None:
+            self._fresh_bad = np.zeros(len(self.names), dtype=np.uint8)
+        n = _take_guarded(seq, src_v, src_t, src_idx, self.lo, self.hi, self._good_v, self._good_t, self._seen_t,
+                          values, stamps, self._fresh_bad)
+        if n > 0:
+            for i in np.flatnonzero(self._fresh_bad):
+                self.count += 1
+                name = self.names[i]
+                self.warn.warn("out_of_range", name,
+                               f"{self.what} {name} = {src_v[src_idx[i]]:.6g} is outside "
+                               f"[{self.lo[i]:.6g}, {self.hi[i]:.6g}]: not taken, its age grows")
+        return n >= 0
+
+
+@njit(cache=True, _nrt=False)
+def _take_guarded(seq, src_v, src_t, src_idx, lo, hi, good_v, good_t, seen_t, values, stamps, fresh_bad):
+    """:meth:`RangeGuard.take_table`'s kernel: -1 if ``seq[0]`` is odd, else the new bad samples
+    (marked in ``fresh_bad``)."""
+    if seq[0] & 1:
+        return -1
+    n = 0
+    for i in range(src_idx.shape[0]):
+        v, t = src_v[src_idx[i]], src_t[src_idx[i]]
+        bad = not (v >= lo[i] and v <= hi[i])            # also for NaN
+        fresh_bad[i] = 0
+        if t > seen_t[i]:
+            seen_t[i] = t
+            if bad:
+                fresh_bad[i] = 1
+                n += 1
+            else:
+                good_v[i], good_t[i] = v, t
+        if bad:
+            values[i], stamps[i] = good_v[i], good_t[i]
+        else:
+            values[i], stamps[i] = v, t
+    return n
 
 
 class WireIO(Protocol):

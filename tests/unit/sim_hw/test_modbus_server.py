@@ -105,6 +105,20 @@ def test_every_signal_round_trips_from_server_to_poller(rmap, server, poller):
         assert poller.latest(name)[1] < WAIT_S
 
 
+def test_the_pollers_table_holds_what_latest_gives(rmap, server, poller):
+    values = {name: sample_value(s) for name, s in rmap.signals.items()}
+    server.set_measurements(values)
+    assert wait_until(lambda: all(abs(poller.latest(n)[0] - v) <= tolerance(rmap.signal(n), v)
+                                  for n, v in values.items()))
+    poller.stop()                                   # nothing moves now
+    seq, tv, tt = poller.table()
+    assert seq[0] % 2 == 0 and seq[0] > 0
+    now = time.monotonic()
+    for i, name in enumerate(poller.table_names):
+        v, age = poller.latest(name)
+        assert tv[i] == v and abs((now - tt[i]) - age) < 1.0
+
+
 def test_negative_and_extreme_values_round_trip(rmap, server, poller):
     values = {"oil/tank_temperature": to_si(-12.3, "degC", "K"), "em/drive_speed": -1450.0 * 2 * math.pi / 60,
               "em/fault_code": 65535.0, "em/current": 100.0}
