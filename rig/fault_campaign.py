@@ -12,7 +12,10 @@ stepped clock against :class:`sim_hw.stepped_stand.SteppedFaultStand` (the
 model with the emulator's I/O behaviour) and the full supervisor, injects one
 fault at a moment (a step's start plus an offset, taken from a nominal run of
 the same cyclogram, which is deterministic), and runs on for
-:data:`HORIZON_S` (and the safe stop for at most 2 s).  The cyclograms:
+:data:`HORIZON_S` (and the safe stop for at most 2 s).  The cases of one
+moment share the run up to it: one run per moment forks into its faults
+there (:mod:`rig.fault_branches`; the same cases as runs from the start,
+``--one-run-per-case``, which ``--keep-logs`` implies).  The cyclograms:
 ``stand_regimes_ab.yaml`` (moments in the spin-up, regime A, regime B) and
 the bus braking cyclogram ``bus_hil_charge_and_brake.yaml`` with the bus in
 the loop (moments in mode I / regime A and in the mode III stop).
@@ -29,6 +32,7 @@ the overshoot is at most :data:`MARGIN`.  Exit code 1 when any case is not ok.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -136,7 +140,10 @@ class _Recording(Supervisor):
         return out
 
 
-def _run(name: str, out: Path, fault=None, t_fault: float | None = None, stop_at: float | None = None):
+def _run(name: str, out: Path | None, fault=None, t_fault: float | None = None, stop_at: float | None = None,
+         make_stand=None):
+    """One run of cyclogram ``name`` on the stepped clock (``fault`` injected at ``t_fault``; the stand
+    made by ``make_stand(cfg)`` if given); returns ``(result, stand, supervisor, cfg)``."""
     from drivers.signals import A7V_ZM44_KES_SIGNALS
     from rig.bus_hil import BusCoupling, has_bus_in_the_loop, load_bus_hil
     from rig.cyclogram import load_cyclogram
@@ -147,7 +154,7 @@ def _run(name: str, out: Path, fault=None, t_fault: float | None = None, stop_at
     cfg = load_stand(STAND)
     cyc = load_cyclogram(CYCLOGRAMS[name], A7V_ZM44_KES_SIGNALS)
     coupling = BusCoupling(load_bus_hil(cyc, cfg), 1e-3) if has_bus_in_the_loop(cyc.path) else None
-    stand = SteppedFaultStand(cfg)
+    stand = SteppedFaultStand(cfg) if make_stand is None else make_stand(cfg)
     if fault is not None:
         _label, kind, target, value = fault
         stand.inject(t_fault, kind, target, value)
@@ -171,10 +178,8 @@ def _overshoot(stand, cfg) -> float:
     return worst
 
 
-def _case(job: tuple) -> Case:
-    """One case (runs in a worker process): ``(fault, moment, cyclogram, t_fault, gated, log or None)``."""
-    fault, moment, cyc, t_f, gated, log = job
-    res, stand, sup, cfg = _run(cyc, log, fault, t_f, t_f + HORIZON_S)
+def _judge(fault: tuple, moment: str, t_f: float, gated: bool, stand, sup, cfg) -> Case:
+    """The case of ``fault`` at ``moment`` (at run time ``t_f``) from its run's supervisor and stand."""
     after = [(t, lv) for t, lv in sup.log if t >= t_f - 1e-9]
     top = max((lv for _t, lv in after), default=0)
     first = next((t for t, lv in after if lv == top), None) if top else None
@@ -185,46 +190,106 @@ def _case(job: tuple) -> Case:
     return Case(fault[0], moment, exp, reaction, ticks, round(over, 6), reaction == exp and over <= MARGIN)
 
 
+def _case(job: tuple) -> Case:
+    """One case (runs in a worker process): ``(fault, moment, cyclogram, t_fault, gated, log or None)``."""
+    fault, moment, cyc, t_f, gated, log = job
+    _res, stand, sup, cfg = _run(cyc, log, fault, t_f, t_f + HORIZON_S)
+    return _judge(fault, moment, t_f, gated, stand, sup, cfg)
+
+
+def _moment(job: tuple) -> list[Case]:
+    """Every fault of ``faults`` at one moment, one run branched at the moment (:mod:`rig.fault_branches`):
+    ``(faults, moment, cyclogram, t_fault, gated)``; the cases in the order of ``faults``."""
+    from rig.fault_branches import BranchingStand, collect_branches, finish_branch
+
+    faults, moment, cyc, t_f, gated = job
+    _res, stand, sup, cfg = _run(cyc, None, stop_at=t_f + HORIZON_S,
+                                 make_stand=lambda c: BranchingStand(c, t_f, faults))
+    if stand.branch is None:
+        raise RuntimeError(f"the run of {cyc} ended before the moment {moment} (t = {t_f:.3f} s)")
+    fault = faults[stand.branch]
+    finish_branch(stand, lambda: _judge(fault, moment, t_f, gated, stand, sup, cfg).as_dict())
+    cases = {0: _judge(fault, moment, t_f, gated, stand, sup, cfg)}
+    cases.update({i: Case(**d) for i, d in collect_branches(stand).items()})
+    return [cases[i] for i in range(len(faults))]
+
+
+def _nominal(job: tuple) -> dict[str, float]:
+    """The nominal run of a cyclogram: ``(name, log or None)`` -> each step's start [s]."""
+    name, log = job
+    res, _stand, sup, _cfg = _run(name, log)
+    if sup.log:
+        raise RuntimeError(f"the nominal run of {name} is not clean: supervisor transitions {sup.log[:5]}")
+    return {s["name"]: s["t_start"] for s in res.steps_done}
+
+
 def run_campaign(only: list[str] | None = None, keep_logs: Path | None = None, progress=None,
-                 workers: int | None = None) -> list[Case]:
-    """Run the cases (``only``: fault names or kinds to keep) on ``workers`` processes; return them in order."""
-    import multiprocessing as mp
+                 workers: int | None = None, branch: bool | None = None) -> list[Case]:
+    """Run the cases (``only``: fault names or kinds to keep) on ``workers`` processes; return them in order.
+
+    ``branch``: one run per moment, branched into the faults there (:mod:`rig.fault_branches`; the
+    default where it can: no logs kept, ``os.fork``), else one run per case.
+    """
     import os
-    from concurrent.futures import ProcessPoolExecutor
+
+    from rig.fault_branches import FORK_AVAILABLE
 
     faults = [f for f in FAULTS if not only or f[0] in only or f[1] in only]
     if keep_logs:
         Path(keep_logs).mkdir(parents=True, exist_ok=True)
     log = (lambda name: Path(keep_logs) / f"{name}.mcap") if keep_logs else (lambda name: None)
-    starts = {}
-    for name in CYCLOGRAMS:                   # the nominal runs: where each step starts
-        res, stand, sup, _cfg = _run(name, log(f"nominal_{name}"))
-        if sup.log:
-            raise RuntimeError(f"the nominal run of {name} is not clean: supervisor transitions {sup.log[:5]}")
-        starts[name] = {s["name"]: s["t_start"] for s in res.steps_done}
-    jobs = []
-    for fault in faults:
-        for moment, cyc, step, offset, gated in MOMENTS:
-            slug = f"{fault[1]}_{moment.split(':')[0]}_{step}".replace(" ", "_")
-            jobs.append((fault, moment, cyc, starts[cyc][step] + offset, gated, log(slug)))
-    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
-    cases: list[Case] = []
-    if workers == 1:
-        for job in jobs:
-            cases.append(_case(job))
-            if progress is not None:
-                progress(len(cases), len(jobs), cases[-1])
-        return cases
+    if branch is None:
+        branch = FORK_AVAILABLE and not keep_logs
+    elif branch and (keep_logs or not FORK_AVAILABLE):
+        raise ValueError("a branched campaign keeps no logs and needs os.fork")
+    workers = max(1, workers or os.cpu_count() or 1)
+    names = list(CYCLOGRAMS)
+    n_cases = len(faults) * len(MOMENTS)
+    cases: dict[tuple[str, str], Case] = {}
+
+    def done(case: Case) -> None:
+        cases[(case.fault, case.moment)] = case
+        if progress is not None:
+            progress(len(cases), n_cases, case)
+
+    with _pool(workers) as run_all:
+        starts = dict(zip(names, run_all(_nominal, [(n, log(f"nominal_{n}")) for n in names])))
+        if branch:
+            jobs = [(faults, moment, cyc, starts[cyc][step] + offset, gated)
+                    for moment, cyc, step, offset, gated in MOMENTS]
+            for group in run_all(_moment, jobs):
+                for case in group:
+                    done(case)
+        else:
+            jobs = []
+            for fault in faults:
+                for moment, cyc, step, offset, gated in MOMENTS:
+                    slug = f"{fault[1]}_{moment.split(':')[0]}_{step}".replace(" ", "_")
+                    jobs.append((fault, moment, cyc, starts[cyc][step] + offset, gated, log(slug)))
+            for case in run_all(_case, jobs):
+                done(case)
+    return [cases[(f[0], m[0])] for f in faults for m in MOMENTS]
+
+
+@contextlib.contextmanager
+def _pool(workers: int):
+    """``run_all(fn, jobs)``: ``fn`` over ``jobs`` in order, in this process for one worker, else on
+    ``workers`` spawned processes (one pool for the whole campaign: each process loads the kernels once)."""
+    import multiprocessing as mp
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    if workers <= 1:
+        yield lambda fn, jobs: map(fn, jobs)
+        return
     env = dict(os.environ)
     os.environ.setdefault("RERUN_DISABLE_ANALYTICS", "1")
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-        for case in pool.map(_case, jobs):
-            cases.append(case)
-            if progress is not None:
-                progress(len(cases), len(jobs), case)
-    os.environ.clear()
-    os.environ.update(env)
-    return cases
+    try:
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+            yield pool.map
+    finally:
+        os.environ.clear()
+        os.environ.update(env)
 
 
 def format_table(cases: list[Case]) -> str:
@@ -249,6 +314,9 @@ def add_faults_parser(sub) -> None:
     p.add_argument("--only", help="comma-separated fault names or kinds (e.g. estop,can_drop)")
     p.add_argument("--keep-logs", type=Path, metavar="DIR", help="write every case's MCAP log into DIR")
     p.add_argument("--workers", type=int, default=None, metavar="N", help="processes (default: the CPUs)")
+    p.add_argument("--one-run-per-case", action="store_true",
+                   help="run every case from the start (the reference; --keep-logs does so too) instead of one run "
+                        "per moment branched into its faults")
     p.set_defaults(func=run_faults_command)
 
 
@@ -268,7 +336,8 @@ def run_faults_command(args: argparse.Namespace) -> int:
             print(f"\r{i}/{n} {case.fault} @ {case.moment}: {case.reaction}".ljust(90), end="", file=sys.stderr,
                   flush=True)
 
-    cases = run_campaign(only, args.keep_logs, progress, args.workers)
+    cases = run_campaign(only, args.keep_logs, progress, args.workers,
+                         branch=False if args.one_run_per_case else None)
     if args.json:
         print(json.dumps({"cases": [c.as_dict() for c in cases]}, indent=1))
     else:

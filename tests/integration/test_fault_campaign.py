@@ -28,6 +28,18 @@ def campaign():
     return res
 
 
+def test_the_branched_runs_give_the_cases_of_runs_from_the_start(campaign):
+    """One run per moment forked into its faults (the default) against one run per case, for two faults."""
+    env = dict(os.environ, RERUN_DISABLE_ANALYTICS="1")
+    ref = subprocess.run([sys.executable, "-m", "rig.cli", "faults", "--json", "--only", "e-stop,frozen kes1/speed",
+                          "--one-run-per-case"], cwd=ROOT, capture_output=True, text=True, env=env, timeout=1800)
+    assert ref.returncode == 0, ref.stdout[-3000:] + ref.stderr[-3000:]
+    ref_cases = _cases(ref)
+    assert len(ref_cases) == 2 * len(MOMENTS)
+    branched = _cases(campaign)
+    assert {k: branched[k] for k in ref_cases} == ref_cases
+
+
 def _cases(res):
     return {(c["fault"], c["moment"]): c for c in json.loads(res.stdout)["cases"]}
 
