@@ -24,6 +24,7 @@ unit is ``degC`` (``°C``): ``25 degC`` is 298.15 K, but a *rate* or a
 """
 from __future__ import annotations
 
+import functools
 import math
 import re
 
@@ -177,14 +178,23 @@ def _describe(expected: str) -> str:
     return f"a quantity in {_pretty(expected)}"
 
 
-def _factor(unit: str, expected_unit: str, text: str) -> tuple[float, float]:
+@functools.lru_cache(maxsize=1024)
+def _known_factor(unit: str, expected_unit: str) -> tuple[float, float] | None:
+    """``(scale, offset)`` from ``unit`` to ``expected_unit``, or None if it does not fit (memoised: the
+    emulators convert every Modbus value they push, and normalising takes eight regex passes)."""
     exp = normalize_unit(expected_unit)
     u = normalize_unit(unit)
-    table = _table(exp) or {exp: (1.0, 0.0)}
     if u == "" or u == exp:
         return (1.0, 0.0)
-    if u in table:
-        return table[u]
+    return (_table(exp) or {}).get(u)
+
+
+def _factor(unit: str, expected_unit: str, text: str) -> tuple[float, float]:
+    known = _known_factor(unit, expected_unit)
+    if known is not None:
+        return known
+    u = normalize_unit(unit)
+    exp = normalize_unit(expected_unit)
     other = _kind_of(u)
     why = f"'{unit}' is {other}" if other else f"unknown unit '{unit}'"
     raise ValueError(
@@ -258,7 +268,7 @@ def to_si(value: float, unit: str, expected_unit: str) -> float:
     Raises:
         ValueError: ``unit`` does not fit ``expected_unit``.
     """
-    scale, offset = _factor(unit, expected_unit, f"{value} {unit}")
+    scale, offset = _known_factor(unit, expected_unit) or _factor(unit, expected_unit, f"{value} {unit}")
     return float(value) * scale + offset
 
 

@@ -260,7 +260,7 @@ class ModbusServer:
         """Publish several values at once (one hop to the server loop)."""
         updates: list[tuple[MappedSignal, list[int] | list[bool]]] = []
         for name, value in values.items():
-            s = self.map.signal(name)
+            s = self._signals.get(name) or self.map.signal(name)     # (the map's KeyError lists them)
             v = float(value)
             if v != v or v in (float("inf"), float("-inf")):
                 raise ValueError(f"{name}: {value!r} is not a finite number")
