@@ -17,7 +17,8 @@ watchdog, orphan handling, CAN and Modbus sides of the A7V stand's emulator
 * **CAN out**: the STAND frames at their cycle times (speeds, torques,
   powers 1 ms; housing 10 ms; temperatures and status 100 ms), values from
   the measurement path of :mod:`sim_hw.kes_io` (seeded sensor noise,
-  resolution, sensor faults, DBC saturation -> ``stand/fault_sensor``).
+  resolution, sensor faults, DBC saturation -> ``stand/fault_sensor``), in
+  Python: :class:`sim_hw.kes_reference.KesMeasurementReference`.
 * **CAN in**: ``RIG_Command`` -> drive and brake torque setpoints (clamped to
   the config's drive and brake maxima); ``RIG_Heartbeat`` -> the watchdog;
   ``TEST_FaultInjection`` -> :class:`sim_hw.kes_faults.KesFaultSwitches`.
@@ -57,6 +58,7 @@ from sim_hw import kes_io
 from sim_hw.emulator_core import EmulatorCore
 from sim_hw.faults import FaultSwitches
 from sim_hw.kes_faults import KesFaultSwitches
+from sim_hw.kes_reference import KesMeasurementReference
 
 __all__ = ["KesEmulator"]
 
@@ -96,7 +98,7 @@ class KesEmulator(EmulatorCore):
             raise TypeError("the KES emulator needs KesFaultSwitches (sim_hw/kes_faults.py)")
         super().__init__(stand_cfg, codec, register_map, can_channel, modbus_port, faults,
                          can_interface=can_interface, dt=dt, catchup_cap_s=catchup_cap_s, out=out)
-        self.meas = kes_io.KesMeasurement(stand_cfg, codec, self.faults, seed)
+        self.meas = KesMeasurementReference(stand_cfg, codec, self.faults, seed)
         self.p_atm = stand_cfg.vacuum.atmospheric_pressure_Pa
 
     # ------------------------------------------------------------------ the model

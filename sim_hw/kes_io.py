@@ -1,20 +1,19 @@
 """The KES stand's I/O controller behaviour, shared by its emulator and its stepped twin.
 
-One measurement path and one set of rules, so that the KES emulator behind
-the wire (:mod:`sim_hw.kes_emulator`) and the in-process stepped stand
-(:mod:`sim_hw.kes_stepped_stand`) report the same numbers for the same
-plant and the same random draws:
+One set of rules, so that the KES emulator behind the wire
+(:mod:`sim_hw.kes_emulator`) and the in-process stepped stand
+(:mod:`sim_hw.kes_stepped_stand`) report the same numbers for the same plant
+and the same random draws.  Their measurement path -- the true values of the
+model's row, then per signal Gaussian sensor noise (std from
+:func:`models.kes_stand_params.sensor_noise`, a seeded ``numpy`` generator),
+quantisation to the sensor's resolution on the DBC's grid (e.g. 0.1 degC
+steps from 0 degC, :func:`dbc_grid0`), the sensor faults of
+:class:`sim_hw.kes_faults.KesFaultSwitches` (latency, freeze, bias, forced
+overspeed) and saturation at the DBC range (``stand/fault_sensor``) -- runs
+compiled, in one call per tick with the model (:mod:`sim_hw.kes_tick`); its
+Python definition is :class:`sim_hw.kes_reference.KesMeasurementReference`.
+The rest is here:
 
-* :class:`KesMeasurement` — the true values of the model's row, then per
-  signal: Gaussian sensor noise (std from :func:`models.kes_stand_params.sensor_noise`,
-  a seeded ``numpy`` generator), quantisation to the sensor's resolution (on
-  the DBC's grid, e.g. 0.1 degC steps from 0 degC), the sensor faults of
-  :class:`sim_hw.kes_faults.KesFaultSwitches` (latency, freeze, bias, forced
-  overspeed), and saturation at the DBC range (a transducer at its end of
-  scale: ``stand/fault_sensor``).  ``drive/power`` and ``brake/power`` have no
-  noise of their own (the config gives none); the DBC quantises them (1 W).
-  With ``wire_quantise`` (the stepped stand) the value is also rounded to the
-  DBC's bit, as the CAN encoding does for the emulator.
 * the own supervision (:func:`input_trips`, :data:`TRIPS`): the e-stop, the
   containment interlock open, a *reported* rotor speed above the config's
   overspeed trip, and (clocked by the caller) a lost heartbeat put the stand
@@ -39,16 +38,20 @@ import numpy as np
 
 from drivers.can_codec import CanCodec
 from models.kes_stand_model import COL
-from models.kes_stand_params import RPM, KesStandConfig, sensor_noise
-from sim_hw.kes_faults import KES_SENSORS, KesFaultSwitches
+from models.kes_stand_params import KesStandConfig
+from sim_hw.kes_faults import KesFaultSwitches
 
-__all__ = ["KesMeasurement", "TRIPS", "FLAGS", "LATCHED_COMMANDS", "STAND_SAFE_STATE", "input_trips",
-           "modbus_values", "clamp_command", "status_values", "I_IDLE_A", "U_LINE_V", "POWER_FACTOR"]
+__all__ = ["TRIPS", "FLAGS", "FLAG_BIT", "TRIP_BITS", "LATCHED_COMMANDS", "STAND_SAFE_STATE", "input_trips",
+           "modbus_values", "clamp_command", "status_values", "flag_bits", "flag_dict", "dbc_grid0",
+           "I_IDLE_A", "U_LINE_V", "POWER_FACTOR"]
 
 #: causes that put the stand in its safe state
 TRIPS = ("overspeed", "estop", "heartbeat_lost", "containment")
 #: every flag of STAND_Status (the sensor flag does not trip)
 FLAGS = TRIPS + ("sensor",)
+#: the flags as the bits of one int (the compiled tick's form): bit k is FLAGS[k]
+FLAG_BIT = {name: 1 << k for k, name in enumerate(FLAGS)}
+TRIP_BITS = sum(FLAG_BIT[name] for name in TRIPS)
 #: what the stand's own safe state applies to the plant (the brake is left to the controller)
 STAND_SAFE_STATE: dict[str, float] = {"drive/enable": 0.0, "drive/torque_setpoint": 0.0}
 #: commands refused while the safe state is latched
@@ -58,73 +61,25 @@ U_LINE_V = 400.0         # assumed line voltage [V]
 POWER_FACTOR = 0.9       # assumed power factor of the drive's input
 
 
-class KesMeasurement:
-    """What the KES stand's sensors and transmitters report for a model row (see the module docstring).
+def flag_bits(flags: Mapping[str, bool]) -> int:
+    """The flags ``{name: latched}`` as bits (:data:`FLAG_BIT`)."""
+    bits = 0
+    for name, bit in FLAG_BIT.items():
+        if flags[name]:
+            bits |= bit
+    return bits
 
-    Args:
-        cfg: The validated KES stand config (noise, resolutions, overspeed trip).
-        codec: The KES DBC codec (signal ranges and bits).
-        faults: The fault switches whose sensor faults apply.
-        seed: Seed of the noise generator (the same seed, the same draws).
-        wire_quantise: Also round to the DBC's bit (the stepped stand; the emulator's CAN encoding does it).
-    """
 
-    def __init__(self, cfg: KesStandConfig, codec: CanCodec, faults: KesFaultSwitches, seed: int = 1,
-                 wire_quantise: bool = False) -> None:
-        self.faults = faults
-        self.names: tuple[str, ...] = KES_SENSORS
-        self.cols = np.array([COL[n] for n in self.names], dtype=np.int64)
-        noise = sensor_noise(cfg)
-        self.std = np.array([noise.get(n, (0.0, 0.0))[0] for n in self.names])
-        self.res = np.array([noise.get(n, (0.0, 0.0))[1] for n in self.names])
-        sig = [codec.signal(n) for n in self.names]
-        self.lo = np.array([s.minimum_si for s in sig])
-        self.hi = np.array([s.maximum_si for s in sig])
-        self.bit = np.array([s.resolution_si for s in sig])
-        self.grid0 = np.array([self._raw0(codec, s) for s in sig])      # SI value of raw 0
-        self.rng = np.random.default_rng(seed)
-        self.wire_quantise = bool(wire_quantise)
-        self.speed_trip = cfg.rotor.overspeed_trip_rpm * RPM
-        self.saturations = 0
+def flag_dict(bits: int) -> dict[str, bool]:
+    """The flags of a bit word as ``{name: latched}``."""
+    return {name: bool(bits & bit) for name, bit in FLAG_BIT.items()}
 
-    @staticmethod
-    def _raw0(codec: CanCodec, s) -> float:
-        dbc = codec.db.get_message_by_name(s.frame).get_signal_by_name(s.dbc_name)
-        return float(dbc.offset) * s.scale_si + s.offset_si
 
-    def true_values(self, row: np.ndarray) -> dict[str, float]:
-        """The plant's values of the measured signals (no noise, no faults)."""
-        return dict(zip(self.names, row[self.cols].tolist()))
-
-    def measure(self, row: np.ndarray, t: float) -> tuple[dict[str, float], bool]:
-        """The reported values of one sample.
-
-        Args:
-            row: The model's log row (``models.kes_stand_model.COLUMNS``).
-            t: Its time [s] (monotonic; the sensor latency fault's clock).
-
-        Returns:
-            ``({signal: SI value}, saturated)``; ``saturated``: a value was at the DBC range's end.
-        """
-        v = row[self.cols] + self.std * self.rng.standard_normal(len(self.names))
-        q = self.res > 0.0
-        v[q] = self.grid0[q] + np.round((v[q] - self.grid0[q]) / self.res[q]) * self.res[q]
-        values = dict(zip(self.names, v.tolist()))
-        self.faults.filter(t, values, speed_limit=self.speed_trip)
-        v = np.fromiter((values[n] for n in self.names), float, len(self.names))
-        bad = ~((v >= self.lo) & (v <= self.hi))                          # also NaN
-        saturated = bool(bad.any())
-        if saturated:
-            self.saturations += int(bad.sum())
-            v = np.where(np.isnan(v), self.lo, np.clip(v, self.lo, self.hi))
-        if self.wire_quantise:
-            b = self.bit > 0.0
-            v[b] = self.grid0[b] + np.round((v[b] - self.grid0[b]) / self.bit[b]) * self.bit[b]
-        return dict(zip(self.names, v.tolist())), saturated
-
-    def overspeed(self, values: Mapping[str, float]) -> bool:
-        """Whether the reported rotor speed is above the overspeed trip."""
-        return values["kes/speed"] > self.speed_trip
+def dbc_grid0(codec: CanCodec, name: str) -> float:
+    """The SI value of raw 0 of signal ``name``: the origin of its DBC grid (a sensor quantises on it)."""
+    s = codec.signal(name)
+    dbc = codec.db.get_message_by_name(s.frame).get_signal_by_name(s.dbc_name)
+    return float(dbc.offset) * s.scale_si + s.offset_si
 
 
 def input_trips(faults: KesFaultSwitches) -> list[str]:

@@ -7,11 +7,14 @@ clock:
 
 * the plant: :class:`models.kes_stand_model.KesStandModel`, advanced by
   ``period`` in one compiled ``advance`` per :meth:`read`;
-* the measurement path of :mod:`sim_hw.kes_io` (the emulator's code: seeded
+* the measurement path of :mod:`sim_hw.kes_io` (the emulator's: seeded
   sensor noise, resolution, sensor faults, DBC saturation), once per read,
   then rounded to the DBC's bit as the CAN encoding would; the slow signals
   (``drive/current``, ``vacuum/pump_on``, ``io/estop``,
   ``kes/containment_closed`` ...) and ``STAND_Status`` every read too;
+  the model's ticks and all of this are one compiled call per read
+  (:func:`sim_hw.kes_tick.stepped_tick`; the Python definition, bit for bit
+  the same, is :class:`sim_hw.kes_reference.KesSteppedStandReference`);
 * the own supervision of the emulator (e-stop, containment open, reported
   overspeed, heartbeat lost after the DBC's timeout -> drive off, torque 0,
   the rotor coasts, latched; drive commands refused while latched; the brake
@@ -44,18 +47,15 @@ from drivers.stand import Measurements, Stand
 from models.kes_stand_model import COL, COLUMNS, KesStandModel
 from models.kes_stand_params import KesStandConfig
 from rig.errors import DriverError
-from sim_hw import kes_io
-from sim_hw.emulator_core import STATE, heartbeat_timeout_s
-from sim_hw.kes_faults import KesFaultSwitches
+from sim_hw import kes_io, kes_tick
+from sim_hw.emulator_core import heartbeat_timeout_s
+from sim_hw.kes_faults import KES_SENSORS, KesFaultSwitches
 from sim_hw.stepped_stand import FaultSchedule
 
 __all__ = ["KesSteppedStand", "EXTRA_FAULTS"]
 
 #: faults that are not switches of the emulator
 EXTRA_FAULTS = ("heartbeat_loss", "killed")
-_STATUS = ("stand/state", "stand/fault_overspeed", "stand/fault_estop", "stand/fault_heartbeat_lost",
-           "stand/fault_sensor", "stand/fault_containment")
-_SLOW = ("drive/current", "drive/fault_code", "vacuum/pump_on", "io/estop", "kes/containment_closed")
 #: true plant quantities whose maximum after the first fault is recorded
 TRUE = ("kes/speed", "kes/bearing_temp_de", "kes/bearing_temp_nde", "kes/housing_pressure", "kes/vibration")
 
@@ -72,8 +72,7 @@ class KesSteppedStand(FaultSchedule, Stand):
     Attributes:
         model: The plant (after :meth:`configure`).
         faults: The fault switches.
-        flags: The latched STAND_Status flags.
-        true_max: Maximum true value of :data:`TRUE` since the first fault.
+        last_row: The model's newest log row.
     """
 
     safe_commands = KES_SAFE_COMMANDS
@@ -84,14 +83,14 @@ class KesSteppedStand(FaultSchedule, Stand):
         self.dt = float(dt)
         self.codec = codec if codec is not None else kes_codec()
         self.faults = KesFaultSwitches(seed=seed)
-        self.meas = kes_io.KesMeasurement(cfg, self.codec, self.faults, seed, wire_quantise=True)
         self.hb_timeout_s = heartbeat_timeout_s(self.codec)
         self.model: KesStandModel | None = None
         self._table = SignalTable(self.measured)
         self._ages = np.zeros(len(self.measured))
-        idx = self._table.index
-        self._fast = np.array([idx[n] for n in self.meas.names], dtype=np.int64)
+        self._k = kes_tick.TickTables(cfg, self.codec, self._table.index, seed, stepped=True,
+                                      hb_timeout_s=self.hb_timeout_s)
         self._rng = random.Random(seed)
+        self._u01 = np.zeros(len(KES_SENSORS))
         self._buf = np.zeros((1, len(COLUMNS)))
         self.last_row = np.zeros(len(COLUMNS))
         self._schedule: list[tuple[float, str, str | None, float]] = []
@@ -100,9 +99,10 @@ class KesSteppedStand(FaultSchedule, Stand):
         self.hb_lost = False
         self._hb_last: float | None = None
         self._hb_on = False
-        self.flags = dict.fromkeys(kes_io.FLAGS, False)
+        self._bits = 0
         self.t_fault: float | None = None
-        self.true_max = {n: -math.inf for n in TRUE}
+        self._true_cols = np.array([COL[n] for n in TRUE], dtype=np.int64)
+        self._true_max = np.full(len(TRUE), -math.inf)
 
     # ------------------------------------------------------------------ faults
     def inject(self, t: float, kind: str, target: str | None = None, value: float = 1.0) -> None:
@@ -122,20 +122,23 @@ class KesSteppedStand(FaultSchedule, Stand):
             self.model.set_inputs(self.faults.model_inputs())
 
     @property
+    def flags(self) -> dict[str, bool]:
+        """The latched STAND_Status flags."""
+        return kes_io.flag_dict(self._bits)
+
+    @property
     def tripped(self) -> bool:
         """Whether the stand's own safe state is latched."""
-        return any(self.flags[k] for k in kes_io.TRIPS)
+        return bool(self._bits & kes_io.TRIP_BITS)
 
-    def _trip(self, cause: str) -> None:
-        if not self.flags[cause]:
-            first = not self.tripped
-            self.flags[cause] = True
-            if first:
-                self.model.set_inputs(kes_io.STAND_SAFE_STATE)
+    @property
+    def true_max(self) -> dict[str, float]:
+        """Maximum true value of :data:`TRUE` since the first fault."""
+        return dict(zip(TRUE, self._true_max.tolist()))
 
     def operator_reset(self) -> None:
         """Clear the latched flags and every fault switch (the emulator's TEST FaultId 255)."""
-        self.flags = dict.fromkeys(kes_io.FLAGS, False)
+        self._bits = 0
         self.faults.set("clear_all", True)
         self._hb_last = None
         self._switch(-math.inf)
@@ -146,8 +149,9 @@ class KesSteppedStand(FaultSchedule, Stand):
         self.model.warm_up()
         self._fault_version = -1
         self._switch(-math.inf)
-        self.last_row = self.model.initial_row()
-        self._report(0.0, self.last_row)
+        self.last_row[:] = self.model.initial_row()
+        self._bind()
+        self._tick(0.0, 0, 0.0, track=False, killed=False)
         self._ages[:] = 0.0
 
     def _on_activate(self) -> None:
@@ -161,52 +165,34 @@ class KesSteppedStand(FaultSchedule, Stand):
     def _read(self, t: float, period: float) -> Measurements:
         self._switch(t)
         n = int(round(period / self.dt))
-        if n > 0:
-            if len(self._buf) < n:
-                self._buf = np.zeros((n, len(COLUMNS)))
-            self.model.advance(n, out=self._buf)
-            self.last_row = self._buf[n - 1].copy()
-        row = self.last_row
-        if self.t_fault is not None:
-            for name in TRUE:
-                self.true_max[name] = max(self.true_max[name], float(row[COL[name]]))
-        self._ages += period
-        if not self.killed:
-            self._report(t, row)
+        if len(self._buf) < n:
+            self._buf = np.zeros((n, len(COLUMNS)))
+            self._bind()
+        self._tick(t, n, period, self.t_fault is not None, self.killed)
         return Measurements(self._table, self._ages)
 
-    def _report(self, t: float, row: np.ndarray) -> None:
-        values, saturated = self.meas.measure(row, t)
-        if saturated:
-            self.flags["sensor"] = True
-        if self.meas.overspeed(values):
-            self._trip("overspeed")
-        for cause in kes_io.input_trips(self.faults):
-            self._trip(cause)
-        if self._hb_last is not None and t - self._hb_last > self.hb_timeout_s + 1e-9:
-            self._trip("heartbeat_lost")
-        vals, ages = self._table.values, self._ages
-        drop = self.faults.can_drop
-        for i, name in zip(self._fast, self.meas.names):
-            if drop > 0.0 and (drop >= 1.0 or self._rng.random() < drop):
-                continue
-            vals[i] = values[name]
-            ages[i] = 0.0
-        if not drop >= 1.0:
-            state = STATE["SafeStop"] if self.tripped else (
-                STATE["Active"] if self.model.input("drive/enable") >= 0.5 else STATE["Standby"])
-            self._set(kes_io.status_values(state, self.flags))
-        if not (self.faults.modbus_silence or self.faults.modbus_exception):
-            m = self.model
-            self._set(kes_io.modbus_values(row, m.input("drive/enable"), m.input("vacuum/pressure_setpoint"),
-                                           self.faults, self.cfg.vacuum.atmospheric_pressure_Pa))
+    def _bind(self) -> None:
+        """The arrays of every :func:`~sim_hw.kes_tick.stepped_tick` call (again when one is replaced)."""
+        m, f, k = self.model, self.faults, self._k
+        self._args = (m.dt, m.substeps, m.y, m.u, m.params, m.acc, self._buf, self.last_row,
+                      k.sens, k.sint, k.noise, k.mst, k.v, f.sensor_state, f.switches, f.history, f.history_pos,
+                      self._u01, k.io, k.safe_idx, k.safe_val, k.odst, self._table.values, self._ages,
+                      self._true_cols, self._true_max)
 
-    def _set(self, values: Mapping[str, float]) -> None:
-        idx = self._table.index
-        for name, value in values.items():
-            i = idx[name]
-            self._table.values[i] = value
-            self._ages[i] = 0.0
+    def _tick(self, t: float, n: int, period: float, track: bool, killed: bool) -> None:
+        """``n`` model ticks, then the report at ``t`` unless ``killed``: one compiled call (sim_hw/kes_tick.py)."""
+        m, f = self.model, self.faults
+        if 0.0 < f.can_drop < 1.0 and not killed:
+            u01 = self._u01
+            for i in range(len(u01)):
+                u01[i] = self._rng.random()
+        code = kes_tick.stepped_tick(n, m.tick_index, t, period, killed, track,
+                                     math.nan if self._hb_last is None else self._hb_last, self._bits, *self._args)
+        m.tick_index += n
+        self._bits = code & kes_tick.LOW
+        if code > kes_tick.LOW:
+            self._k.rare(code, f)
+            self._bind()
 
     def _write(self, t: float, period: float, commands: Mapping[str, float]) -> None:
         if self.killed:

@@ -1,0 +1,131 @@
+"""The compiled KES tick (sim_hw/kes_tick.py) against its Python reference (sim_hw/kes_reference.py), bit for bit.
+
+The stepped stand: a compiled and a reference :class:`KesSteppedStand` with
+the same seed get the same commands and the same fault switches at the same
+reads; after every read their signal tables (values and ages), flags, model
+states and rows must be equal to the bit (``tobytes``), over a normal run
+(long enough to refill the noise buffer) and with every fault switched:
+sensor faults (bias, freeze and re-freeze, latency long enough to grow the
+latency ring), saturation, wire faults (can_drop, modbus_silence,
+modbus_exception), trips (overspeed forced and real, estop,
+containment_open, heartbeat lost), the physics faults, killed, and an
+operator reset.
+
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from models.kes_stand_params import load_kes_stand_config
+from sim_hw.kes_reference import KesSteppedStandReference
+from sim_hw.kes_stepped_stand import KesSteppedStand
+
+ROOT = Path(__file__).resolve().parents[3]
+RPM = math.pi / 30.0
+DRIVE = {"drive/enable": 1.0, "drive/torque_setpoint": 80.0, "brake/torque_setpoint": 0.0}
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_kes_stand_config(ROOT / "config" / "stands" / "kes.yaml")
+
+
+def _stepped_pair(cfg, seed=1, speed=0.0):
+    pair = (KesSteppedStand(cfg, seed=seed), KesSteppedStandReference(cfg, seed=seed))
+    for s in pair:
+        s.configure()
+        if speed:
+            s.model.reset(speed_rad_s=speed)
+        s.activate()
+    return pair
+
+
+def _stepped_state(s, m) -> tuple:
+    return (m.table.values.tobytes(), m.age_s.tobytes(), s._bits, s.model.y.tobytes(), s.model.u.tobytes(),
+            s.last_row.tobytes(), s._true_max.tobytes())
+
+
+def _run_stepped(pair, reads, period=1e-3, actions=None, commands=DRIVE):
+    """``reads`` reads of ``period``; ``actions[i](stand)`` before read ``i``; compare after every read."""
+    t = 0.0
+    actions = actions or {}
+    for i in range(reads):
+        t = (i + 1) * period
+        for s in pair:
+            if i in actions:
+                actions[i](s)
+        states = []
+        for s in pair:
+            m = s.read(t, period)
+            states.append(_stepped_state(s, m))
+            if s.state.value == "active":
+                s.write(t, period, commands)
+        assert states[0] == states[1], f"read {i} (t = {t:.3f} s) differs"
+    return pair
+
+
+def test_normal_run_equal_bit_for_bit(cfg):
+    a, b = _run_stepped(_stepped_pair(cfg, seed=3), 2500)          # the noise buffer refills at 1024
+    assert a.model.state()["kes/speed"] > 15.0
+    assert a.flags == b.flags and not a.tripped
+
+
+def test_longer_read_period_equal(cfg):
+    _run_stepped(_stepped_pair(cfg, seed=4), 300, period=0.01)
+
+
+def _inject(kind, target=None, value=1.0, t=0.05):
+    return {0: lambda s: s.inject(t, kind, target, value)}
+
+
+FAULTS = {
+    "bias": _inject("bias", "kes/speed", 3.0),
+    "bias_saturates": _inject("bias", "kes/housing_pressure", 2e5),
+    "freeze": {0: lambda s: s.inject(0.02, "freeze", "kes/shaft_torque"),
+               200: lambda s: s.faults.set("freeze", False, "kes/shaft_torque"),
+               300: lambda s: s.faults.set("freeze", True, "kes/shaft_torque"),
+               350: lambda s: s.faults.set("freeze", True, "kes/shaft_torque")},          # stays frozen
+    "latency": _inject("latency", "kes/speed", 0.02),
+    "latency_long": {0: lambda s: s.inject(0.01, "latency", "drive/power", 1.5),       # > the first ring
+                     1800: lambda s: s.faults.set("latency", False, "drive/power")},
+    "can_drop": _inject("can_drop", value=0.3),
+    "can_drop_all": _inject("can_drop", value=1.0),
+    "modbus_silence": _inject("modbus_silence"),
+    "modbus_exception": _inject("modbus_exception", value=4.0),
+    "overspeed": _inject("overspeed"),
+    "estop": _inject("estop"),
+    "containment_open": _inject("containment_open"),
+    "vacuum_loss": _inject("vacuum_loss"),
+    "bearing_overheat": _inject("bearing_overheat", value=3000.0),
+    "vibration_rise": _inject("vibration_rise", value=0.005),
+    "brake_failure": _inject("brake_failure", value=0.5),
+    "heartbeat_loss": _inject("heartbeat_loss"),
+    "killed": _inject("killed"),
+    "reset": {0: lambda s: s.inject(0.02, "estop"), 100: lambda s: s.operator_reset()},
+}
+
+
+@pytest.mark.parametrize("fault", sorted(FAULTS))
+def test_every_fault_equal_bit_for_bit(cfg, fault):
+    reads = 2000 if fault == "latency_long" else 400
+    a, b = _run_stepped(_stepped_pair(cfg, seed=5), reads, actions=FAULTS[fault])
+    assert a.t_fault is not None
+    if fault in ("overspeed", "estop", "containment_open", "heartbeat_loss"):
+        assert a.tripped
+    if fault == "bias_saturates":
+        assert a.flags["sensor"]
+    if fault == "reset":
+        assert not a.tripped and a.model.state()["kes/speed"] > 0.0
+    if fault == "latency_long":
+        assert a.faults.history.shape[2] > 1024                         # the ring grew
+
+
+def test_real_overspeed_trips_alike(cfg):
+    pair = _stepped_pair(cfg, seed=6, speed=8399.0 * RPM)
+    a, _b = _run_stepped(pair, 300, commands={"drive/enable": 1.0, "drive/torque_setpoint": 200.0})
+    assert a.flags["overspeed"] and a.model.input("drive/enable") == 0.0
+
