@@ -126,8 +126,11 @@ class CanSide:
         bad = int((self._tx_codes[:n] != PACK_OK).sum())
         if bad:
             self._n["can_tx_errors"] += bad
-        if size == 0:
-            return
+        if size:
+            self._send_records(size)
+
+    def _send_records(self, size: int) -> None:
+        """Send the first ``size`` bytes of ``self._tx_buf``, whole records (one datagram on ``rig_unix``)."""
         try:
             if self._tx_records:
                 self.bus.send_records(self._tx_buf[:size])

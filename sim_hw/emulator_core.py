@@ -4,7 +4,8 @@
 :class:`sim_hw.emulator.Emulator`, the KES stand's
 :class:`sim_hw.kes_emulator.KesEmulator`); the behaviour is described in
 sim_hw/emulator.py.  A subclass supplies the stand: its model
-(:meth:`_make_model`, :meth:`_advance`, :meth:`_set_model`, :meth:`_model_command`),
+(:meth:`_make_model`, :meth:`_advance`, :meth:`_set_model`, :meth:`_model_command`; or, for one
+compiled call per iteration, :meth:`_step`),
 the names (:attr:`MODEL_COMMANDS`, :attr:`LATCHED_COMMANDS`, :attr:`ENABLE`,
 :attr:`TRIPS`, :attr:`FLAGS`), and what it reports and does
 (:meth:`_measurements`, :meth:`_status_values`, :meth:`_modbus_values`,
@@ -287,15 +288,14 @@ class EmulatorCore(CanSide):
             self._drain_rx()
             self._apply_commands()
             self._supervise(now)
-            if due > 0:
-                k = self._advance(int(due))
+            k = self._step(int(due) if due > 0 else 0, now)
+            if k > 0:
                 done += k
                 self._n["ticks"] += k
                 if k > 1:
                     self._n["late_iterations"] += 1
                     self._n["catchup_ticks"] += k - 1
             self._n["iterations"] += 1
-            self._publish(now)
             sleep_ns = t0 + (done + 1) * dt_ns - time.perf_counter_ns()
             if sleep_ns > 0:
                 time.sleep(sleep_ns / 1e9)
@@ -410,6 +410,13 @@ class EmulatorCore(CanSide):
     def _advance(self, n: int) -> int:
         """Advance the model ``n`` ticks into ``self._out``, set ``self._row`` to the last row; return the ticks done."""
         raise NotImplementedError
+
+    def _step(self, n: int, now: int) -> int:
+        """One iteration's work: ``n`` ticks of the model (``n`` may be 0), then what is due at ``now`` [ns]
+        published; returns the ticks done.  A stand may do both in one compiled call."""
+        k = self._advance(n) if n > 0 else 0
+        self._publish(now)
+        return k
 
     def _set_model(self, name: str, value: float) -> None:
         """Apply a (clamped) command to the model."""

@@ -13,12 +13,18 @@ watchdog, orphan handling, CAN and Modbus sides of the A7V stand's emulator
 (sim_hw/emulator.py describes them) — around :class:`models.kes_stand_model.KesStandModel`:
 
 * **Physics against wall time**: whole 1 ms ticks of the model as the wall
-  clock moves, one compiled ``advance`` per catch-up (cap 5 s).
+  clock moves (a catch-up capped at 5 s).
 * **CAN out**: the STAND frames at their cycle times (speeds, torques,
   powers 1 ms; housing 10 ms; temperatures and status 100 ms), values from
   the measurement path of :mod:`sim_hw.kes_io` (seeded sensor noise,
-  resolution, sensor faults, DBC saturation -> ``stand/fault_sensor``), in
-  Python: :class:`sim_hw.kes_reference.KesMeasurementReference`.
+  resolution, sensor faults, DBC saturation -> ``stand/fault_sensor``).
+* **One compiled call per iteration**: the model's ticks, the measurement,
+  the reported overspeed trip, the frames' values, their schedule and
+  packing are :func:`sim_hw.kes_tick.emulator_tick`; Python sends the
+  datagram, pushes the Modbus registers at their poll periods and does
+  what is rare (a trip's bookkeeping, the draws of a can_drop share, buffer
+  refills).  The Python definition, the same frames bit for bit, is
+  :class:`sim_hw.kes_reference.KesEmulatorReference`.
 * **CAN in**: ``RIG_Command`` -> drive and brake torque setpoints (clamped to
   the config's drive and brake maxima); ``RIG_Heartbeat`` -> the watchdog;
   ``TEST_FaultInjection`` -> :class:`sim_hw.kes_faults.KesFaultSwitches`.
@@ -48,21 +54,48 @@ interlock's wiring (they are fault switches).
 from __future__ import annotations
 
 import logging
-from typing import Callable, Iterable
+import time
+from typing import Callable, Iterable, Iterator, MutableMapping
+
+import numpy as np
 
 from drivers.can_codec import CanCodec
+from drivers.can_plan import PACK_OK
+from drivers.can_records import RECORD_SIZE, pack_records
 from drivers.modbus_map import RegisterMap
 from models.kes_stand_model import COLUMNS, COMMANDS, KesStandModel
 from models.kes_stand_params import KesStandConfig
-from sim_hw import kes_io
+from sim_hw import kes_io, kes_tick
 from sim_hw.emulator_core import EmulatorCore
 from sim_hw.faults import FaultSwitches
-from sim_hw.kes_faults import KesFaultSwitches
-from sim_hw.kes_reference import KesMeasurementReference
+from sim_hw.kes_faults import KES_SENSORS, KesFaultSwitches
 
 __all__ = ["KesEmulator"]
 
 log = logging.getLogger("sim_hw.emulator")
+
+
+class _FrameColumn(MutableMapping):
+    """One column of the frame table by frame name: what EmulatorCore keeps in dicts (due times, counters)."""
+
+    def __init__(self, table: np.ndarray, col: int, names: tuple[str, ...]) -> None:
+        self._table, self._col = table, col
+        self._row = {name: i for i, name in enumerate(names)}
+
+    def __getitem__(self, name: str) -> int:
+        return int(self._table[self._row[name], self._col])
+
+    def __setitem__(self, name: str, value: int) -> None:
+        self._table[self._row[name], self._col] = value
+
+    def __delitem__(self, name: str) -> None:
+        raise TypeError("the frame table keeps a row per frame")
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._row)
+
+    def __len__(self) -> int:
+        return len(self._row)
 
 
 class KesEmulator(EmulatorCore):
@@ -98,8 +131,12 @@ class KesEmulator(EmulatorCore):
             raise TypeError("the KES emulator needs KesFaultSwitches (sim_hw/kes_faults.py)")
         super().__init__(stand_cfg, codec, register_map, can_channel, modbus_port, faults,
                          can_interface=can_interface, dt=dt, catchup_cap_s=catchup_cap_s, out=out)
-        self.meas = KesMeasurementReference(stand_cfg, codec, self.faults, seed)
         self.p_atm = stand_cfg.vacuum.atmospheric_pressure_Pa
+        names = tuple(sig for _name, _p, sigs in self._tx for sig, _lo, _hi in sigs)   # CanSide._tx_names
+        other = sorted(set(names) - set(KES_SENSORS) - set(kes_tick.STATUS))
+        if other:
+            raise ValueError(f"STAND frames carry {', '.join(other)}: neither a sensor nor STAND_Status")
+        self._k = kes_tick.TickTables(stand_cfg, codec, {name: i for i, name in enumerate(names)}, seed)
 
     # ------------------------------------------------------------------ the model
     def _make_model(self) -> KesStandModel:
@@ -107,11 +144,6 @@ class KesEmulator(EmulatorCore):
 
     def _row_width(self) -> int:
         return len(COLUMNS)
-
-    def _advance(self, n: int) -> int:
-        self.model.advance(n, out=self._out)
-        self._row = self._out[n - 1]
-        return n
 
     def _set_model(self, name: str, value: float) -> None:
         self.model.set_input(name, value)
@@ -137,16 +169,75 @@ class KesEmulator(EmulatorCore):
         for cause in kes_io.input_trips(self.faults):
             self._trip(cause)
 
-    # ------------------------------------------------------------------ reporting
-    def _measurements(self) -> dict[str, float]:
-        values, saturated = self.meas.measure(self._row, self.model.t)
-        if saturated:
+    # ------------------------------------------------------------------ the compiled iteration
+    def _tx_setup(self) -> None:
+        super()._tx_setup()
+        rows = [(period, self._tx_due[name], self._tx_counter[name], self._tx_modulus[name], self._tx_k[name])
+                for name, period, _sigs in self._tx]
+        self._frames = np.array(rows, dtype=np.int64).reshape(-1, len(kes_tick.FRAME_COLUMNS))
+        names = tuple(name for name, _p, _s in self._tx)
+        self._tx_due = _FrameColumn(self._frames, kes_tick.FR_DUE, names)
+        self._tx_counter = _FrameColumn(self._frames, kes_tick.FR_COUNTER, names)
+        self._bind()
+
+    def _bind(self) -> None:
+        """The arrays of every :func:`~sim_hw.kes_tick.emulator_tick` call (again when one is replaced)."""
+        m, f, k, plan = self.model, self.faults, self._k, self._tx_plan
+        self._args = (m.dt, m.substeps, m.y, m.u, m.params, m.acc, self._out, self._row,
+                      k.sens, k.sint, k.noise, k.mst, k.v, f.sensor_state, f.switches, f.history, f.history_pos,
+                      k.safe_idx, k.safe_val, k.odst, self._tx_vec, self._frames, self._tx_ks, self._tx_counters,
+                      plan.frames, plan.sig_int, plan.sig_real, self._tx_buf, self._tx_codes)
+
+    def _step(self, n: int, now: int) -> int:
+        m = self.model
+        stamp = time.time()
+        with self.faults.lock:
+            code = kes_tick.emulator_tick(n, m.tick_index, self._state, kes_io.flag_bits(self._flags), now, stamp,
+                                          *self._args)
+        m.tick_index += n
+        if code > kes_tick.LOW:
+            code = self._rare(code, stamp)
+        if code:
+            self._send_records(code * RECORD_SIZE)
+        self._push_modbus(now=now)
+        return n
+
+    def _rare(self, code: int, stamp: float) -> int:
+        """What the compiled iteration leaves to Python (its ``R_*`` bits); returns the records to send."""
+        if code & (kes_tick.R_NOISE | kes_tick.R_HISTORY):
+            self._k.rare(code, self.faults)
+            self._bind()                        # (a grown latency ring is a new array)
+        if code & kes_tick.R_SATURATED:
             self._n["sensor_saturated"] += 1
             self._flags["sensor"] = True
-        if self.meas.overspeed(values):
-            self._trip("overspeed")
-        return values
+        if code & kes_tick.R_TRIP:
+            self._trip("overspeed")             # the model's inputs and the frames have it already
+        low = kes_tick.LOW
+        dropped, errors = (code >> kes_tick.DROPPED_SHIFT) & low, (code >> kes_tick.ERRORS_SHIFT) & low
+        if dropped:
+            self._n["can_tx_dropped_fault"] += dropped
+        if errors:
+            self._n["can_tx_errors"] += errors
+        return self._drop_and_pack(code & low, stamp) if code & kes_tick.R_DROP else code & low
 
+    def _drop_and_pack(self, n: int, stamp: float) -> int:
+        """0 < can_drop < 1: a draw per due frame (FaultSwitches.drop_frame), the rest packed; records packed."""
+        ks, counters, keep = self._tx_ks, self._tx_counters, 0
+        for i in range(n):
+            if self.faults.drop_frame():
+                self._n["can_tx_dropped_fault"] += 1
+                continue
+            ks[keep], counters[keep] = ks[i], counters[i]
+            keep += 1
+        plan = self._tx_plan
+        size = pack_records(plan.frames, plan.sig_int, plan.sig_real, ks[:keep], self._tx_vec, counters[:keep],
+                            stamp, self._tx_buf, self._tx_codes[:keep])
+        bad = int((self._tx_codes[:keep] != PACK_OK).sum())
+        if bad:
+            self._n["can_tx_errors"] += bad
+        return size // RECORD_SIZE
+
+    # ------------------------------------------------------------------ reporting
     def _status_values(self) -> dict[str, float]:
         return kes_io.status_values(self._state, self._flags)
 

@@ -14,10 +14,14 @@ values bit for bit, ``tests/unit/sim_hw/test_kes_tick.py``):
 * :class:`KesSteppedStandReference` -- :class:`sim_hw.kes_stepped_stand.KesSteppedStand`
   with its read done by the model's ``advance`` and the measurement above,
   the supervision, the drops and the slow signals in Python;
-* the emulator (:mod:`sim_hw.kes_emulator`) measures with
-  :class:`KesMeasurementReference` still.
+* :class:`KesEmulatorReference` -- :class:`sim_hw.kes_emulator.KesEmulator`
+  with an iteration of the model's ``advance``, the measurement above and
+  the generic publishing of :meth:`sim_hw.emulator_can.CanSide._publish`
+  (the frame schedule in dicts, a draw per due frame for can_drop).
 
-Nothing else here runs in a rig.
+:func:`start_offline` starts an emulator without a bus or a Modbus server
+(:class:`RecordingBus` keeps the datagrams), for the tests and the benchmark.
+Nothing here runs in a rig.
 """
 from __future__ import annotations
 
@@ -29,11 +33,14 @@ from drivers.can_codec import CanCodec
 from models.kes_stand_model import COL
 from models.kes_stand_params import RPM, KesStandConfig, sensor_noise
 from sim_hw import kes_io
-from sim_hw.emulator_core import STATE
+from sim_hw.emulator_can import CanSide
+from sim_hw.emulator_core import STATE, EmulatorCore
+from sim_hw.kes_emulator import KesEmulator
 from sim_hw.kes_faults import KES_SENSORS, KesFaultSwitches
 from sim_hw.kes_stepped_stand import TRUE, KesSteppedStand
 
-__all__ = ["KesMeasurementReference", "KesSteppedStandReference"]
+__all__ = ["KesMeasurementReference", "KesSteppedStandReference", "KesEmulatorReference", "RecordingBus",
+           "start_offline"]
 
 
 class KesMeasurementReference:
@@ -158,3 +165,55 @@ class KesSteppedStandReference(KesSteppedStand):
             self._table.values[i] = value
             self._ages[i] = 0.0
 
+
+class KesEmulatorReference(KesEmulator):
+    """:class:`~sim_hw.kes_emulator.KesEmulator` with the Python iteration (the module docstring)."""
+
+    def __init__(self, *args, seed: int = 1, **kwargs) -> None:
+        super().__init__(*args, seed=seed, **kwargs)
+        self.meas = KesMeasurementReference(self.cfg, self.codec, self.faults, seed)
+
+    _tx_setup = CanSide._tx_setup              # the schedule in EmulatorCore's dicts
+    _step = EmulatorCore._step                 # _advance, then CanSide._publish
+
+    def _advance(self, n: int) -> int:
+        self.model.advance(n, out=self._out)
+        self._row = self._out[n - 1]
+        return n
+
+    def _measurements(self) -> dict[str, float]:
+        values, saturated = self.meas.measure(self._row, self.model.t)
+        if saturated:
+            self._n["sensor_saturated"] += 1
+            self._flags["sensor"] = True
+        if self.meas.overspeed(values):
+            self._trip("overspeed")
+        return values
+
+
+class RecordingBus:
+    """A stand-in for the ``rig_unix`` bus of an emulator: keeps every datagram of records it is sent."""
+
+    def __init__(self) -> None:
+        self.datagrams: list[bytes] = []
+
+    def send_records(self, records) -> None:
+        self.datagrams.append(bytes(records))
+
+
+def start_offline(emu: KesEmulator, t0_ns: int = 0) -> RecordingBus:
+    """What :meth:`~sim_hw.emulator_core.EmulatorCore.start` and the start of ``run`` do, without a bus,
+    a Modbus server or a wall clock: iterate with ``_apply_commands``, ``_supervise(now)`` and
+    ``_step(n, now)`` (times in ns from ``t0_ns``).  Returns the bus."""
+    emu.model.warm_up()
+    emu._row = emu.model.initial_row()
+    emu.bus = RecordingBus()
+    emu._push_modbus(force=True, now=t0_ns)
+    emu._apply_fault_switches()
+    emu._tx_setup()
+    for name in emu._tx_due:
+        emu._tx_due[name] = t0_ns
+    for period in emu._mb_due:
+        emu._mb_due[period] = t0_ns
+    emu._state = STATE["Standby"]
+    return emu.bus

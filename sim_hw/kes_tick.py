@@ -1,7 +1,16 @@
-"""One tick of the KES stand's I/O controller as one compiled call: the stepped stand's read.
+"""One tick of the KES stand's I/O controller as one compiled call: the emulator's iteration, the stepped read.
 
 What :mod:`sim_hw.kes_io` describes, for one tick, in numba kernels:
 
+* :func:`emulator_tick` (:class:`sim_hw.kes_emulator.KesEmulator`, every loop
+  iteration): the model's ticks of the iteration
+  (:func:`models.kes_stand.run_ticks`), the sensor path (:func:`measure_into`),
+  the reported overspeed trip, the values of the STAND frames (sensors and
+  ``STAND_Status``), which frames are due now with their rolling counters
+  (the schedule of :meth:`sim_hw.emulator_can.CanSide._publish`: a frame's
+  next due time is its last plus its cycle time, or now plus its cycle time
+  after a stall) and the due frames packed as ``rig_unix`` records
+  (:func:`drivers.can_records.pack_records`).
 * :func:`stepped_tick` (:class:`sim_hw.kes_stepped_stand.KesSteppedStand`,
   every read): the model's ticks of the read period, the largest true values
   after a fault, the ages, the sensor path rounded to the DBC's bit, the
@@ -15,7 +24,7 @@ The sensor path per sensor ``i``, in the order of the Python reference
     x = row[col] + std z                   z: the next row of the noise buffer (numpy's Generator)
     x = g0 + rint((x - g0) / res) res      (res > 0: the sensor's resolution on the DBC's grid from g0)
     latency, freeze, bias, forced reading  (sim_hw.faults.FaultSwitches.filter; the arrays of KesFaultSwitches)
-    saturation at [lo, hi] (NaN -> lo)     the stand's sensor flag
+    saturation at [lo, hi] (NaN -> lo)     the stand's sensor flag (the emulator counts it)
     x = g0 + rint((x - g0) / bit) bit      (bit > 0: the stepped stand rounds to the DBC's bit)
 
 The same operations in the same order on the same doubles as the reference
@@ -25,13 +34,15 @@ numpy's: :class:`TickTables` draws rows of standard normals from the seeded
 Generator into a buffer, the stream the reference draws ten at a time (numba's
 own Generator support draws the same numbers, but unboxing one costs ~10 µs a
 call).  What stays in Python is rare and returned as ``R_*`` bits: refilling
-the buffer, growing a latency ring, and the draws of a can_drop share strictly
-between 0 and 1 (Python's ``random``, as the reference).
+the buffer, growing a latency ring, the emulator's bookkeeping of a trip, and
+the draws of a can_drop share strictly between 0 and 1 (Python's ``random``,
+as the reference).
 
 Layouts: the sensor table ``sens`` (rows ``M_*``, a column per sensor) and
 ``sint`` (rows ``L_*``), the int state ``mst`` (``I_*``), the constants ``io``
 (``IO_*``), the destinations ``odst`` (:data:`STATUS`, then :data:`MODBUS`),
-the flags as the bits of :data:`sim_hw.kes_io.FLAG_BIT`.
+the flags as the bits of :data:`sim_hw.kes_io.FLAG_BIT`, the emulator's frame
+table ``frames`` (a row per STAND frame, columns ``FR_*``).
 """
 from __future__ import annotations
 
@@ -42,6 +53,8 @@ import numpy as np
 from numba import njit
 
 from drivers.can_codec import CanCodec
+from drivers.can_plan import PACK_OK
+from drivers.can_records import RECORD_SIZE, pack_records
 from models import kes_stand as kern
 from models.kes_stand_model import INPUTS
 from models.kes_stand_params import RPM, KesStandConfig, sensor_noise
@@ -51,7 +64,8 @@ from sim_hw.kes_faults import (FS_BIAS, FS_BIAS_ON, FS_DELAY, FS_FREEZE_ON, FS_F
                                FS_LATENCY_ON, KES_SENSORS, SW_CAN_DROP, SW_CONTAINMENT_OPEN, SW_ESTOP,
                                SW_MODBUS_EXCEPTION, SW_MODBUS_SILENCE, SW_NAMES, KesFaultSwitches)
 
-__all__ = ["stepped_tick", "TickTables", "STATUS", "MODBUS", "LOW", "R_NOISE", "R_HISTORY"]
+__all__ = ["emulator_tick", "stepped_tick", "TickTables", "STATUS", "MODBUS", "FRAME_COLUMNS", "LOW",
+           "DROPPED_SHIFT", "ERRORS_SHIFT", "R_NOISE", "R_HISTORY", "R_SATURATED", "R_TRIP", "R_DROP"]
 
 #: rows of ``sens``: noise std, resolution, SI value of raw 0 (the DBC's grid), DBC range, the bit rounded
 #: to (0: none), the forced reading of the sensor's forcing fault, the trip level (inf: none); SI units
@@ -70,10 +84,18 @@ IO_P_ATM, IO_I_IDLE, IO_CURRENT_DEN, IO_HB_TIMEOUT = range(len(IO_NAMES))
 STATUS = ("stand/state",) + tuple("stand/fault_" + name for name in kes_io.FLAGS)
 #: the measured Modbus registers (kes_io.modbus_values), after STATUS in ``odst``
 MODBUS = ("drive/current", "drive/fault_code", "vacuum/pump_on", "io/estop", "kes/containment_closed")
-#: the result: the flags in the low byte, then what the caller has to do
+#: the emulator's frame table: cycle time [ns], next due [ns], rolling counter, its modulus, plan index
+FRAME_COLUMNS = ("period_ns", "due_ns", "counter", "modulus", "plan_k")
+FR_PERIOD, FR_DUE, FR_COUNTER, FR_MODULUS, FR_K = range(len(FRAME_COLUMNS))
+#: the result: the low byte (records packed; with R_DROP the frames due; the stepped stand: its flags),
+#: frames lost to can_drop >= 1 and frames that did not pack above it, then what the caller has to do
 LOW = 0xFF
+DROPPED_SHIFT, ERRORS_SHIFT = 8, 16
 R_NOISE = 1 << 24        # the noise buffer is used up: refill it
 R_HISTORY = 1 << 25      # a latency ring is half full: grow it
+R_SATURATED = 1 << 26    # a value was outside its DBC range
+R_TRIP = 1 << 27         # the emulator tripped on the reported overspeed (its bookkeeping follows)
+R_DROP = 1 << 28         # 0 < can_drop < 1: the caller draws which due frames are lost, then packs
 NOISE_ROWS = 1024        # rows of the noise buffer (one per measurement)
 
 B_OVERSPEED, B_ESTOP = kes_io.FLAG_BIT["overspeed"], kes_io.FLAG_BIT["estop"]
@@ -205,7 +227,80 @@ def _model(n, tick0, dt, substeps, y, u, p, acc, out, row):
             row[j] = out[n - 1, j]
 
 
-# ---- the tick --------------------------------------------------------------------------------
+@njit(cache=True, inline="always", error_model="numpy")
+def _due_frames(frames, now, ks, counters):
+    """The frames due at ``now`` [ns]: their plan indices and counters into ``ks``/``counters``; how many."""
+    nf = 0
+    for f in range(frames.shape[0]):
+        due = frames[f, FR_DUE]
+        if now < due:
+            continue
+        period = frames[f, FR_PERIOD]
+        nxt = due + period
+        frames[f, FR_DUE] = nxt if nxt > now else now + period        # no burst after a stall
+        c = frames[f, FR_COUNTER]
+        frames[f, FR_COUNTER] = (c + 1) % frames[f, FR_MODULUS]
+        ks[nf] = frames[f, FR_K]
+        counters[nf] = c
+        nf += 1
+    return nf
+
+
+# ---- the two ticks ----------------------------------------------------------------------------
+@njit(cache=True, error_model="numpy")
+def emulator_tick(n, tick0, state, flags, now, stamp, dt, substeps, y, u, p, acc, out, row,
+                  sens, sint, noise, mst, v, fz, sw, hist, hpos, safe_idx, safe_val, odst, vec,
+                  frames, ks, counters, plan_frames, plan_int, plan_real, buf, codes):
+    """The KES emulator's iteration: ``n`` model ticks, the reported values, the due frames packed.
+
+    The arguments after ``stamp`` are the same arrays every call (the caller keeps them in a tuple).
+
+    Args:
+        n, tick0: Ticks to run and the first one's index (:func:`models.kes_stand.run_ticks`).
+        state, flags: STAND_State and the flag bits before this iteration.
+        now, stamp: The iteration's time [ns, perf_counter_ns] (the schedule) and the records' stamp [s].
+        dt, substeps, y, u, p, acc, out: :func:`models.kes_stand.run_ticks`'s other arguments.
+        row: The newest model row (updated when ``n > 0``).
+        sens, sint, noise, mst, v, fz, sw, hist, hpos: The sensor path (:func:`measure_into`).
+        safe_idx, safe_val: The safe state's input indices and values.
+        odst, vec: The STAND frames' values (``CanSide._tx_vec``): sensors at ``sint[L_DEST]``, status at ``odst``.
+        frames, ks, counters: The frame table (due times and counters advance); the due frames' plan
+            indices and counters.
+        plan_frames, plan_int, plan_real, buf, codes: :func:`drivers.can_records.pack_records`'s tables,
+            the records' buffer and a pack code per due frame.
+
+    Returns:
+        The records packed (low byte), frames dropped and frames not packed above it, plus ``R_*`` bits.
+    """
+    _model(n, tick0, dt, substeps, y, u, p, acc, out, row)
+    code = 0
+    if measure_into(row, (tick0 + n) * dt, sens, sint, noise, mst, fz, sw, hist, hpos, v):
+        flags |= B_SENSOR
+        code |= R_SATURATED
+    if _over_trip(v, sens) and not flags & B_OVERSPEED:
+        flags = _trip(flags, B_OVERSPEED, u, safe_idx, safe_val)
+        state = _SAFE_STOP
+        code |= R_TRIP
+    for i in range(v.shape[0]):
+        vec[sint[L_DEST, i]] = v[i]
+    status_fill(state, flags, odst, vec)
+    code |= _buffers(mst, noise)
+    nf = _due_frames(frames, now, ks, counters)
+    drop = sw[SW_CAN_DROP]
+    if nf == 0:
+        return code
+    if drop >= 1.0:
+        return code | (nf << DROPPED_SHIFT)
+    if drop > 0.0:
+        return code | R_DROP | nf
+    size = pack_records(plan_frames, plan_int, plan_real, ks[:nf], vec, counters[:nf], stamp, buf, codes[:nf])
+    errors = 0
+    for m in range(nf):
+        if codes[m] != PACK_OK:
+            errors += 1
+    return code | (size // RECORD_SIZE) | (errors << ERRORS_SHIFT)
+
+
 @njit(cache=True, error_model="numpy")
 def stepped_tick(n, tick0, t, period, killed, track, hb_last, flags, dt, substeps, y, u, p, acc, out, row,
                  sens, sint, noise, mst, v, fz, sw, hist, hpos, u01, io, safe_idx, safe_val, odst,
@@ -215,14 +310,13 @@ def stepped_tick(n, tick0, t, period, killed, track, hb_last, flags, dt, substep
     The arguments after ``flags`` are the same arrays every call (the caller keeps them in a tuple).
 
     Args:
-        n, tick0: Ticks to run and the first one's index (:func:`models.kes_stand.run_ticks`).
+        n, tick0: As :func:`emulator_tick`.
         t, period: The read's time and period [s] (the ages grow by ``period``).
         killed: The emulator is gone: the model runs, nothing is refreshed.
         track: Record the largest true values (a fault has been switched).
         hb_last: Time of the last heartbeat [s] (NaN: none, the watchdog is not armed).
         flags: The latched flag bits before the read.
-        dt, substeps, y, u, p, acc, out: :func:`models.kes_stand.run_ticks`'s other arguments.
-        row: The newest model row (updated when ``n > 0``).
+        dt ... row: As :func:`emulator_tick`.
         sens ... hpos: The sensor path; ``sint[L_DEST]`` are the fast signals' table indices.
         u01: A uniform draw per sensor (used while 0 < can_drop < 1).
         io: Constants (``IO_*``).
