@@ -3,7 +3,8 @@
 This is the code the KES emulator and its stepped twin ran before their
 tick was compiled, kept as the reference that tests and the benchmark run
 beside the compiled path (same seed, same faults, same commands: the same
-values bit for bit, ``tests/unit/sim_hw/test_kes_tick.py``):
+values bit for bit, ``tests/unit/sim_hw/test_kes_tick.py``;
+``tests/bench/test_bench_kes_tick.py`` times both):
 
 * :class:`KesMeasurementReference` -- per sample, the true values of the
   model's row, then per signal Gaussian noise (a seeded ``numpy`` Generator,
