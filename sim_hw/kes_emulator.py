@@ -179,9 +179,12 @@ class KesEmulator(EmulatorCore):
         self._tx_due = _FrameColumn(self._frames, kes_tick.FR_DUE, names)
         self._tx_counter = _FrameColumn(self._frames, kes_tick.FR_COUNTER, names)
         self._bind()
+        scratch = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in self._args)
+        kes_tick.emulator_tick(0, 0, self._state, 0, -1, 0.0, *scratch)   # loaded now (on copies), not in the loop
 
     def _bind(self) -> None:
-        """The arrays of every :func:`~sim_hw.kes_tick.emulator_tick` call (again when one is replaced)."""
+        """The arrays of every :func:`~sim_hw.kes_tick.emulator_tick` call (again when one is replaced; the
+        kernel fills ``self._row`` in place)."""
         m, f, k, plan = self.model, self.faults, self._k, self._tx_plan
         self._args = (m.dt, m.substeps, m.y, m.u, m.params, m.acc, self._out, self._row,
                       k.sens, k.sint, k.noise, k.mst, k.v, f.sensor_state, f.switches, f.history, f.history_pos,
