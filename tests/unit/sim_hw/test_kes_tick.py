@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from drivers.can_records import RECORD_SIZE
@@ -103,6 +102,8 @@ FAULTS = {
     "latency": _inject("latency", "kes/speed", 0.02),
     "latency_long": {0: lambda s: s.inject(0.01, "latency", "drive/power", 1.5),       # > the first ring
                      1800: lambda s: s.faults.set("latency", False, "drive/power")},
+    "latency_longer": {0: lambda s: s.inject(0.01, "latency", "drive/power", 0.6),       # the ring wraps,
+                       2600: lambda s: s.faults.set("latency", True, "drive/power", 1.5)},  # then grows
     "can_drop": _inject("can_drop", value=0.3),
     "can_drop_all": _inject("can_drop", value=1.0),
     "modbus_silence": _inject("modbus_silence"),
@@ -122,7 +123,7 @@ FAULTS = {
 
 @pytest.mark.parametrize("fault", sorted(FAULTS))
 def test_every_fault_equal_bit_for_bit(cfg, fault):
-    reads = 2000 if fault == "latency_long" else 400
+    reads = {"latency_long": 2000, "latency_longer": 3400}.get(fault, 400)
     a, b = _run_stepped(_stepped_pair(cfg, seed=5), reads, actions=FAULTS[fault])
     assert a.t_fault is not None
     if fault in ("overspeed", "estop", "containment_open", "heartbeat_loss"):
@@ -133,6 +134,8 @@ def test_every_fault_equal_bit_for_bit(cfg, fault):
         assert not a.tripped and a.model.state()["kes/speed"] > 0.0
     if fault == "latency_long":
         assert a.faults.history.shape[2] > 1024                         # the ring grew
+    if fault == "latency_longer":
+        assert a.faults.history.shape[2] == 4096                         # grown twice, once wrapped
 
 
 def test_real_overspeed_trips_alike(cfg):
