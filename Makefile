@@ -27,8 +27,12 @@ demo: $(STAMP)
 	$(BIN)/rig review --brief $(OUT)/stand_regimes_ab.mcap
 	@echo "log: $(OUT)/stand_regimes_ab.mcap  live traces: $(OUT)/stand_regimes_ab.rrd  plot: $(OUT)/stand_regimes_ab.png"
 
+# the unit tests on TEST_WORKERS processes (nothing in them is timed); the integration tests one at a
+# time: their wall-clock runs must not compete with each other for the two cores
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) tests/unit
+	$(BIN)/python -m pytest -q tests/integration
 
 bench: $(STAMP)
 	@command -v cyclictest >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq rt-tests) >/dev/null 2>&1; } || echo "cyclictest (rt-tests) not available: the loop-lateness reference is skipped"
