@@ -46,7 +46,7 @@ def _skipped_share(review: dict) -> float:
     return skipped / (skipped + review["timing"]["ticks"])
 
 
-def test_the_bus_in_the_loop_runs_over_the_wire(tmp_path):
+def test_the_bus_in_the_loop_runs_over_the_wire(tmp_path, host_stall_retry):
     """With the skip policy the run's clock advances only by the ticks it ran: where the host cannot keep
     the 1 ms loop (seen: 11-13 % of the deadlines skipped on a loaded 2-core host, the controller, the
     wire I/O, the emulator and the logger sharing it), regime A lasts that much longer on the stand than
@@ -60,6 +60,8 @@ def test_the_bus_in_the_loop_runs_over_the_wire(tmp_path):
         review = json.loads(rig("review", str(wire), "--json").stdout)
         if _skipped_share(review) <= MAX_SKIPPED_SHARE:
             break
+        if _attempt == 0:
+            host_stall_retry(f"{100 * _skipped_share(review):.1f} % of the deadlines skipped")
     log = read_log(wire)
     assert review["completed"] and review["run"]["clock"] == "wall"
     phases = {p["name"]: p for p in review["phases"]}

@@ -297,13 +297,14 @@ def _chunk_spans(path: Path) -> list[float]:
 
 
 @pytest.mark.parametrize("kill_logger", [False, True], ids=["controller", "controller+logger"])
-def test_controller_killed_mid_run(tmp_path, subreaper, kill_logger):
+def test_controller_killed_mid_run(tmp_path, subreaper, kill_logger, host_stall_retry):
     for attempt in range(1, RUN_ATTEMPTS + 1):
         try:
             _run_and_kill(tmp_path / f"attempt{attempt}", kill_logger)
             return
         except TrippedBeforeKill as exc:
             print(f"\nattempt {attempt}: the run tripped before the kill (host overloaded?):\n{exc}")
+            host_stall_retry(f"attempt {attempt}: the run tripped before the kill")
     pytest.fail(f"{RUN_ATTEMPTS} runs tripped before the kill: the host is too busy")
 
 

@@ -70,11 +70,13 @@ def _host_stalled(out: Path) -> bool:
                for e in log.events)
 
 
-def run_on_the_wire(*args, out: Path, attempts: int = 3):
-    """``rig run ... --stand emulated``, again (at most ``attempts`` times) when a host stall disturbed it."""
+def run_on_the_wire(*args, out: Path, note, attempts: int = 3):
+    """``rig run ... --stand emulated``, again (at most ``attempts`` times, each ``note``d) when a host stall
+    disturbed it."""
     for k in range(attempts):
         res = rig("run", *args, "--stand", "emulated", "--stand-config", STAND, "--out", out, check=False)
         if k + 1 < attempts and res.returncode in (0, 1) and out.exists() and _host_stalled(out):
+            note(f"attempt {k + 1}: a signal went stale or the heartbeat was lost")
             rig("reset", "--stand-config", STAND, "--ack", "test: the host stalled the controller")
             continue
         return res
@@ -92,9 +94,9 @@ def _rows(ch, t0, t1):
     return (ch.t >= t0) & (ch.t <= t1)
 
 
-def test_a_kes_cyclogram_runs_over_the_wire(cyclogram, tmp_path):
+def test_a_kes_cyclogram_runs_over_the_wire(cyclogram, tmp_path, host_stall_retry):
     out = tmp_path / "wire.mcap"
-    res = run_on_the_wire(cyclogram, out=out)
+    res = run_on_the_wire(cyclogram, out=out, note=host_stall_retry)
     assert res.returncode == 0, res.stdout + res.stderr
     log = read_log(out)
     m = log.channels["/measurements"]
@@ -127,9 +129,11 @@ def test_a_stepped_kes_run_replays_bit_for_bit(cyclogram, tmp_path):
     assert r["kind"] == "kes" and r["bit_exact"] and r["same"], r
 
 
-def test_a_bearing_overheating_trips_and_the_brake_stops_the_rotor_within_its_rating(cyclogram, tmp_path):
+def test_a_bearing_overheating_trips_and_the_brake_stops_the_rotor_within_its_rating(cyclogram, tmp_path,
+                                                                                    host_stall_retry):
     out = tmp_path / "trip.mcap"
-    res = run_on_the_wire(cyclogram, "--fault", "bearing_overheat=30000", "--safe-wait", "120", out=out)
+    res = run_on_the_wire(cyclogram, "--fault", "bearing_overheat=30000", "--safe-wait", "120", out=out,
+                          note=host_stall_retry)
     assert res.returncode == 1, res.stdout + res.stderr
     log = read_log(out)
     kinds = [e["kind"] for e in log.events]

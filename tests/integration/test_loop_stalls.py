@@ -64,7 +64,7 @@ def _steps(log) -> dict[str, tuple[float, float]]:
     return {name: (starts[name], ends[name]) for name in starts if name in ends}
 
 
-def test_stalls_of_the_loop_shorter_than_the_watchdog_neither_trip_nor_stretch_the_steps(tmp_path):
+def test_stalls_of_the_loop_shorter_than_the_watchdog_neither_trip_nor_stretch_the_steps(tmp_path, host_stall_retry):
     for attempt in range(2):
         out = tmp_path / f"stalls{attempt}.mcap"
         rc, console = _run_with_stalls(out)
@@ -72,6 +72,7 @@ def test_stalls_of_the_loop_shorter_than_the_watchdog_neither_trip_nor_stretch_t
         t = log.channels["/timing"].t
         gaps = np.diff(t)
         if rc != 0 and gaps.max() > 0.040 and attempt == 0:
+            host_stall_retry(f"a gap of {gaps.max() * 1e3:.0f} ms in the log's deadlines")
             continue                               # the host's own long stall, not ours: once more
         break
     assert rc == 0, console[-3000:]
