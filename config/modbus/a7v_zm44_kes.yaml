@@ -45,7 +45,12 @@
 #  A write must cover whole values: half of a float32 is refused (02).
 #
 #  Polling.  The master polls every register at its device's poll_period_s
-#  (or the register's own).  Commands (rw) are read back every 0.1 s (chosen:
+#  (or the register's own).  The drive and the valve module are polled every
+#  50 ms (chosen: the RS-485 segment behind the gateway carries each request
+#  and answer in turn -- at 115200 baud one read of a few registers takes
+#  about 3 ms with the turnaround, so the four reads of the two devices and
+#  the readbacks fill 15-20 ms, too close to a 20 ms cycle; the stepped
+#  stand models the same 50 ms, sim_hw/stepped_stand.py MODBUS_PERIOD_S).  Commands (rw) are read back every 0.1 s (chosen:
 #  the readback confirms that the device holds what was written -- the EM
 #  drive ramps over seconds, a valve switches in tens of ms -- so 10 Hz is
 #  ample; at the devices' 50 Hz the readbacks were 3 of the 7 requests of a
@@ -72,7 +77,7 @@ devices:
   em_drive:
     unit_id: 1
     description: frequency converter of the 3 kW induction motor EM (Table 3)
-    poll_period_s: 0.02
+    poll_period_s: 0.05
     registers:
       - signal: em/enable
         table: coil
@@ -136,7 +141,7 @@ devices:
   valve_io:
     unit_id: 2
     description: valve and safety I/O module (relief valve 13, PX10 (9), PX06 (8), e-stop, guard)
-    poll_period_s: 0.02
+    poll_period_s: 0.05
     registers:
       - signal: valve/px10_reverse
         table: coil
