@@ -105,19 +105,22 @@ def pack_send(frames, sig_int, sig_real, ks, cmd_si, counters, stamp, out, codes
     """:func:`pack_records`, then the records as one datagram to each socket of ``fds`` (int64) without
     waiting: ``errors[i]`` is 0 where it went, else the error number (``EAGAIN``: the peer's queue is
     full; the caller finishes those, :meth:`drivers.can_unix.UnixDatagramBus.settle_sent`).  Nothing
-    is sent unless every frame packed.  Returns the bytes packed."""
+    is sent unless every frame packed.  Returns the bytes packed (fewer than ``len(ks)`` records: a
+    frame did not pack, see ``codes``), or minus the number of peers the datagram did not reach."""
     size = pack_records(frames, sig_int, sig_real, ks, cmd_si, counters, stamp, out, codes)
     if size != ks.shape[0] * RECORD_SIZE:
         return size
     base = out.ctypes.data
+    failed = 0
     for i in range(fds.shape[0]):
         errors[i] = 0
         while send_nowait(fds[i], base, size) < 0:
             e = errno()
             if e != _EINTR:
                 errors[i] = e
+                failed += 1
                 break
-    return size
+    return -failed if failed else size
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)

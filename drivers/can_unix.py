@@ -269,7 +269,8 @@ class UnixDatagramBus(BusABC):
         sock = self._peers.pop(name, None)
         if sock is not None:
             sock.close()
-            self._fd_names, self._fds = (), np.zeros(0, dtype=np.int64)    # peer_fds: a new array
+            self._fd_names, self._fds = (), np.zeros(0, dtype=np.int64)    # peer_fds: a new array ...
+            self._next_scan_ns = 0                                          # ... at its next call
         self._congested.discard(name)
 
     def _remove_stale(self, name: str) -> None:
@@ -374,6 +375,8 @@ class UnixDatagramBus(BusABC):
         """
         if not self._open:
             raise CanOperationError("rig_unix: cannot send on a closed bus")
+        if time.time_ns() < self._next_scan_ns:     # no rescan due: the peers change only in one, or when
+            return self._fds                         # a send removes one (which makes a new array)
         with self._lock:
             try:
                 self._refresh_peers()
@@ -384,6 +387,15 @@ class UnixDatagramBus(BusABC):
                 self._fd_names = names
                 self._fds = np.array([self._peers[n].fileno() for n in names], dtype=np.int64)
             return self._fds
+
+    def count_sent(self, frames: int, peers: int) -> None:
+        """Count a compiled send of ``frames`` records that went to all ``peers`` of :meth:`peer_fds`
+        (what :meth:`settle_sent` does when nothing is left to settle)."""
+        c = self._counts
+        c["sent"] += frames
+        c["delivered"] += frames * peers
+        if self._congested:
+            self._congested.clear()
 
     def settle_sent(self, records, frames: int, fds: np.ndarray, errors: np.ndarray,
                     timeout: float | None = None) -> None:

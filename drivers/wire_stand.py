@@ -520,6 +520,15 @@ class WireStand(Stand):
                 self._tx_errors = np.zeros(fds.shape[0], dtype=np.int64)
             size = pack_send(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, time.time(), self._tx_buf,
                              codes, fds, self._tx_errors)
+            if size == n * RECORD_SIZE:                      # every peer took it
+                self._bus.count_sent(n, fds.shape[0])
+                self._n["frames_sent"] += n
+                return
+            if size < 0:                                     # a peer's queue full, or a peer gone
+                self._bus.settle_sent(self._tx_buf[:n * RECORD_SIZE], n, fds, self._tx_errors,
+                                      timeout=self.send_timeout_s)
+                self._n["frames_sent"] += n
+                return
         else:
             size = pack_records(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, time.time(),
                                 self._tx_buf, codes)
@@ -528,9 +537,7 @@ class WireStand(Stand):
             name = plan.signal_names[j] if j >= 0 else "?"
             raise ValueError(f"{name} = {vec[plan.index[name]]:g} is outside its DBC range" if j >= 0
                              else "frame buffer too short")
-        if self._tx_fds:
-            self._bus.settle_sent(self._tx_buf[:size], n, fds, self._tx_errors, timeout=self.send_timeout_s)
-        elif self._tx_records:
+        if self._tx_records:
             self._bus.send_records(self._tx_buf[:size], timeout=self.send_timeout_s)
         else:
             for off in range(0, size, RECORD_SIZE):

@@ -321,7 +321,9 @@ def test_a_full_or_gone_peer_of_the_compiled_send_is_settled_as_send_records_set
         sent = 0
         while True:                                      # fill `slow`'s queue until the kernel sees EAGAIN
             fds = tx.peer_fds()
-            pack_send(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, 1.0, buf, codes, fds, errors)
+            size = pack_send(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, 1.0, buf, codes, fds,
+                             errors)
+            assert size == RECORD_SIZE * n or size == -int((errors[:fds.shape[0]] != 0).sum())
             tx.settle_sent(buf, n, fds, errors)
             sent += 1
             if tx.stats()["dropped_full"]:
