@@ -511,8 +511,13 @@ def test_configure_fails_when_modbus_never_answers(emulator, cfg, codec, rmap):
 def test_a_send_error_is_a_trip_to_the_safe_state(wire_stand):
     stand = wire_stand()
     stand.activate()
-    stand.write(0.0, 1e-3, RUN)
-    wait_for(lambda: stand.readback("em/enable")[0] == 1.0, 5.0, "em/enable read back as 1")
+    t0 = time.monotonic()
+
+    def enabled() -> bool:      # keep writing: one write's heartbeat alone trips the stand's 50 ms watchdog,
+        stand.write(time.monotonic() - t0, 1e-3, RUN)     # and the readback (every 0.1 s) may miss the moment
+        return stand.readback("em/enable")[0] == 1.0
+
+    wait_for(enabled, 5.0, "em/enable read back as 1")
     stand._bus.shutdown()                             # the CAN interface fails under the driver
     with pytest.raises(DriverError, match="tripped"):
         stand.write(0.001, 1e-3, RUN)
