@@ -12,7 +12,9 @@ Modbus gateway, in a process of its own (``rig emulate``)::
 What it does:
 
 * **Physics against wall time.**  A loop with a 1 ms period (absolute deadlines
-  on ``time.perf_counter_ns``, then sleep) advances :class:`models.stand_model.StandModel`
+  on ``time.perf_counter_ns``; it waits for the next one on the CAN receive
+  socket, so a frame that arrives between ticks is read and its command applied
+  when it arrives) advances :class:`models.stand_model.StandModel`
   by the number of whole ticks the wall clock moved since start.  After a host
   stall it catches up by integrating the elapsed time in its normal, stable
   1 ms ticks (one call of the compiled tick loop); a catch-up longer than
@@ -25,7 +27,8 @@ What it does:
   Values are the model's newest row (canonical names, SI) after the sensor
   faults; a value outside the DBC range saturates (like a transducer) and
   raises ``stand/fault_sensor``.
-* **CAN in** (read in the loop, every iteration, before the watchdog judges): ``RIG_Command`` → displacement setpoint (clamped to
+* **CAN in** (read in the loop, every iteration before the watchdog judges, and
+  whenever a frame arrives while the loop waits for its next tick): ``RIG_Command`` → displacement setpoint (clamped to
   the A7V's k_min..k_max), relief valve active and setpoint (clamped to the
   valve's ``setpoint_max_bar``); ``RIG_Heartbeat`` → the watchdog;
   ``TEST_FaultInjection`` → :class:`sim_hw.faults.FaultSwitches`.  Counted:
@@ -76,8 +79,8 @@ What it does:
 
 What it does NOT model: CAN bus arbitration, bit timing and bus load (see
 drivers/can_unix.py); the I/O controller's own latency and jitter (a command
-acts on the next tick it is read; measurements are sampled at the tick they
-are sent); Modbus RS-485 timing (see sim_hw/modbus_server.py); the EM drive's
+is applied when it arrives and acts from the next tick on; measurements are sampled
+at the tick they are sent); Modbus RS-485 timing (see sim_hw/modbus_server.py); the EM drive's
 electrical behaviour (current limit, frequency ramps, slip compensation: the
 EM is the model's torque polynomial, its synchronous speed shifted by the speed
 command, switched by ``em/enable``); sensor noise,

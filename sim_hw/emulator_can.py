@@ -24,10 +24,15 @@ kind and frame, then at most one summary line per kind every 10 s through
   previous command stays in force (and a refused heartbeat frame does not
   feed the watchdog);
 * a frame of another STAND node: ``can_rx_ignored``.
+
+The loop waits for its next tick on the receive socket (:meth:`CanSide._wait_tick`), so a frame
+that arrives between ticks is read when it arrives -- a command is applied then -- not at the next
+tick.
 """
 from __future__ import annotations
 
 import logging
+import select
 import time
 
 import can
@@ -162,6 +167,33 @@ class CanSide:
         self._n["can_tx"] += 1
 
     # ------------------------------------------------------------------ reception (in the loop)
+    def _wait_tick(self, deadline_ns: int) -> None:
+        """Wait for the next tick's deadline (``time.perf_counter_ns``) on the CAN receive socket.
+
+        A frame that arrives meanwhile is taken at once (:meth:`_drain_rx`) and a command it carries
+        applied to the model before the next tick is computed.
+        The tick schedule is the caller's: this returns at the deadline whatever arrived.  ``select``
+        (microsecond timeout; ``poll`` and ``epoll`` round up to a millisecond) on the bus's
+        :meth:`fileno`; a bus without one is slept past as before.
+        """
+        fd = self._rx_fd
+        while True:
+            left = deadline_ns - time.perf_counter_ns()
+            if left <= 0:
+                return
+            if fd < 0:
+                time.sleep(left / 1e9)
+                return
+            try:
+                ready = select.select((fd,), (), (), left / 1e9)[0]
+            except (OSError, ValueError):       # the bus was closed under us: sleep the rest
+                self._rx_fd = fd = -1
+                continue
+            if ready:
+                self._n["rx_wakeups"] += 1
+                self._drain_rx()
+                self._apply_commands()
+
     def _drain_rx(self, limit: int = 256) -> None:
         """Take every frame that has arrived, without waiting (at most ``limit``), in the loop's thread.
 
@@ -216,6 +248,11 @@ class CanSide:
         """What the compiled receive path needs: every frame by (id, extended) and its signal rows."""
         plan = self._tx_plan
         self._rx_records = hasattr(self.bus, "drain_records")
+        try:
+            fd = self.bus.fileno()
+        except (AttributeError, NotImplementedError, OSError, ValueError):
+            fd = -1
+        self._rx_fd = fd if isinstance(fd, int) and fd >= 0 else -1
         self._rx_buf = np.zeros(RECORD_SIZE * MAX_BATCH * 16, dtype=np.uint8)
         self._rx_out = np.zeros(max(1, len(plan.signal_names)))
         self._rx_known = {}

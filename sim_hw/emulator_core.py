@@ -296,9 +296,7 @@ class EmulatorCore(CanSide):
                     self._n["catchup_ticks"] += k - 1
             self._n["iterations"] += 1
             self._publish(now)
-            sleep_ns = t0 + (done + 1) * dt_ns - time.perf_counter_ns()
-            if sleep_ns > 0:
-                time.sleep(sleep_ns / 1e9)
+            self._wait_tick(t0 + (done + 1) * dt_ns)
 
     def _orphaned(self, parent: int) -> None:
         """The parent (the controller) is gone: count it; pipes to it lead nowhere now."""
