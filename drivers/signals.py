@@ -106,11 +106,13 @@ A7V_ZM44_KES_SIGNALS: tuple[SignalSpec, ...] = (
     SignalSpec("stand/fault_estop", "-", "measured", "fault flag"),
     SignalSpec("stand/fault_heartbeat_lost", "-", "measured", "fault flag"),
     SignalSpec("stand/fault_sensor", "-", "measured", "fault flag"),
-    # the emulator's test-harness frame (CAN), never sent to a real stand
+    # the emulator's test-harness frames (CAN), never sent to or by a real stand
     SignalSpec("test/fault_id", "-", "test", "fault switch to set"),
     SignalSpec("test/fault_target", "-", "test", "signal the fault acts on"),
     SignalSpec("test/fault_on", "-", "test", "switch on (1) or off (0)"),
     SignalSpec("test/fault_value", "-", "test", "fault parameter, SI"),
+    SignalSpec("test/echo_token", "-", "test", "echo request token (TEST_Echo)"),
+    SignalSpec("stand/echo_token", "-", "test", "the emulator's echo of it (STAND_Echo)"),
 )
 
 
@@ -153,11 +155,13 @@ KES_STAND_SIGNALS: tuple[SignalSpec, ...] = (
     SignalSpec("brake/torque_setpoint", "N·m", "command", "brake torque, >= 0 (CAN, every tick)"),
     SignalSpec("vacuum/pressure_setpoint", "Pa", "command", "housing pressure setpoint (Modbus)"),
     SignalSpec("rig/heartbeat", "-", "command", "controller heartbeat counter"),
-    # the emulator's test-harness frame (CAN), never sent to a real stand
+    # the emulator's test-harness frames (CAN), never sent to or by a real stand
     SignalSpec("test/fault_id", "-", "test", "fault switch to set"),
     SignalSpec("test/fault_target", "-", "test", "signal the fault acts on"),
     SignalSpec("test/fault_on", "-", "test", "switch on (1) or off (0)"),
     SignalSpec("test/fault_value", "-", "test", "fault parameter, SI"),
+    SignalSpec("test/echo_token", "-", "test", "echo request token (TEST_Echo)"),
+    SignalSpec("stand/echo_token", "-", "test", "the emulator's echo of it (STAND_Echo)"),
 )
 #: the fast measurements of the KES stand (CAN)
 KES_FAST_MEASUREMENTS: tuple[str, ...] = tuple(s.name for s in KES_STAND_SIGNALS[:10])

@@ -31,7 +31,8 @@ What it does:
   whenever a frame arrives while the loop waits for its next tick): ``RIG_Command`` → displacement setpoint (clamped to
   the A7V's k_min..k_max), relief valve active and setpoint (clamped to the
   valve's ``setpoint_max_bar``); ``RIG_Heartbeat`` → the watchdog;
-  ``TEST_FaultInjection`` → :class:`sim_hw.faults.FaultSwitches`.  Counted:
+  ``TEST_FaultInjection`` → :class:`sim_hw.faults.FaultSwitches`; ``TEST_Echo`` →
+  answered at once with ``STAND_Echo`` carrying its token (``echoes``).  Counted:
   frames received, decode errors (unknown id, wrong length, other), repeated
   and skipped rolling counters, frames with a value outside the DBC range
   (refused whole: the previous command stays), frames of other STAND nodes

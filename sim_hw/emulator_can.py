@@ -25,9 +25,10 @@ kind and frame, then at most one summary line per kind every 10 s through
   feed the watchdog);
 * a frame of another STAND node: ``can_rx_ignored``.
 
-The loop waits for its next tick on the receive socket (:meth:`CanSide._wait_tick`), so a frame
-that arrives between ticks is read when it arrives -- a command is applied then -- not at the next
-tick.
+A ``TEST_Echo`` frame is answered at once with ``STAND_Echo`` carrying its token (``echoes``), from
+wherever the loop takes it: the loop waits for its next tick on the receive socket
+(:meth:`CanSide._wait_tick`), so a frame that arrives between ticks is read when it arrives -- a
+command is applied then, an echo answered then -- not at the next tick.
 """
 from __future__ import annotations
 
@@ -46,6 +47,9 @@ from drivers.can_unix import MAX_BATCH
 from drivers.wire_io import WarnLimiter
 
 log = logging.getLogger("sim_hw.emulator")
+
+#: the test harness's echo request and the emulator's answer (optional in a DBC: see _echo_setup)
+ECHO_REQUEST, ECHO_ANSWER = "TEST_Echo", "STAND_Echo"
 
 
 @njit(cache=True, _nrt=False)
@@ -83,6 +87,50 @@ class CanSide:
         for name, _p, sigs in self._tx:
             self._tx_slice[name] = (start, start + len(sigs))
             start += len(sigs)
+        self._echo_setup()
+
+    def _echo_setup(self) -> None:
+        """The echo answer's plan, when the DBC has the request and the answer (``TEST_Echo`` in,
+        ``STAND_Echo`` out, one token each); without them a ``TEST_Echo`` is not expected."""
+        names = self.codec.frame_names()
+        self._echo = None
+        if ECHO_REQUEST not in names or ECHO_ANSWER not in names:
+            return
+        layout = tuple(self.codec.frame_signals(ECHO_ANSWER))
+        plan = CanPlan(self.codec, layout)
+        self._echo = (plan, np.array([plan.frame(ECHO_ANSWER)], dtype=np.int64), np.zeros(len(layout)),
+                      np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(RECORD_SIZE, dtype=np.uint8))
+        self._echo_counter = 0
+        self._echo_modulus = self.codec.counter_modulus(ECHO_ANSWER)
+        self._echo_in = tuple(self.codec.frame_signals(ECHO_REQUEST))
+        p, ks, vec, counters, codes, buf = self._echo
+        pack_records(p.frames, p.sig_int, p.sig_real, ks[:0], vec, counters[:0], 0.0, buf, codes[:0])   # load it now
+
+    def _answer_echo(self, values: dict[str, float]) -> None:
+        """Send ``STAND_Echo`` with the request's token at once, outside the cyclic schedule (one datagram)."""
+        if self._echo is None:
+            self._count("can_rx_ignored")
+            return
+        p, ks, vec, counters, codes, buf = self._echo
+        for i, name in enumerate(self._echo_in):
+            vec[i] = values[name]
+        counters[0] = self._echo_counter
+        self._echo_counter = (self._echo_counter + 1) % self._echo_modulus
+        size = pack_records(p.frames, p.sig_int, p.sig_real, ks, vec, counters, time.time(), buf, codes)
+        try:
+            if size == 0:
+                raise ValueError("echo token not encodable")
+            if self._tx_records:
+                self.bus.send_records(buf[:size])
+            else:
+                self.bus.send(can.Message(arbitration_id=self.codec.frame_id(ECHO_ANSWER), is_extended_id=False,
+                                          data=buf[20:20 + int(buf[16])].tobytes()))
+        except (can.CanError, ValueError) as exc:
+            self._count("can_tx_errors")
+            self._warn("echo_failed", ECHO_ANSWER, f"cannot send {ECHO_ANSWER}: {exc}")
+            return
+        self._count("echoes")
+        self._n["can_tx"] += 1
 
     def _publish(self, now: int) -> None:
         """Every due STAND frame of this iteration, packed by the compiled codec and sent as one batch."""
@@ -171,7 +219,7 @@ class CanSide:
         """Wait for the next tick's deadline (``time.perf_counter_ns``) on the CAN receive socket.
 
         A frame that arrives meanwhile is taken at once (:meth:`_drain_rx`) and a command it carries
-        applied to the model before the next tick is computed.
+        applied to the model before the next tick is computed; an echo request is answered from there.
         The tick schedule is the caller's: this returns at the deadline whatever arrived.  ``select``
         (microsecond timeout; ``poll`` and ``epoll`` round up to a millisecond) on the bus's
         :meth:`fileno`; a bus without one is slept past as before.
@@ -347,6 +395,8 @@ class CanSide:
             self._hb_last_ns = time.perf_counter_ns()
             self._hb_seen = True
             self._count("heartbeats")
+        elif name == ECHO_REQUEST:
+            self._answer_echo(values)
         elif name == "TEST_FaultInjection":
             try:
                 what = self.faults.apply_frame(values)

@@ -50,6 +50,8 @@ EXPECTED = {
     "test/fault_target": ("TEST_FaultInjection", 0, 10, 1),
     "test/fault_on": ("TEST_FaultInjection", 0, 1, 1),
     "test/fault_value": ("TEST_FaultInjection", -1e9, 1e9, 0),
+    "test/echo_token": ("TEST_Echo", 0, 65535, 1),
+    "stand/echo_token": ("STAND_Echo", 0, 65535, 1),
 }
 
 
@@ -157,14 +159,15 @@ def test_decode_refuses_unknown_ids_and_wrong_lengths(codec):
 
 def test_frames_by_node_and_their_cycle_times(codec):
     assert set(codec.frames_from("STAND")) == {
-        "STAND_Speeds", "STAND_Pressures", "STAND_A7V", "STAND_Torques", "STAND_Temperatures", "STAND_Status"}
+        "STAND_Speeds", "STAND_Pressures", "STAND_A7V", "STAND_Torques", "STAND_Temperatures", "STAND_Status",
+        "STAND_Echo"}
     assert set(codec.frames_from("RIG")) == {"RIG_Command", "RIG_Heartbeat"}
-    assert codec.frames_from("TEST") == ["TEST_FaultInjection"]
+    assert codec.frames_from("TEST") == ["TEST_FaultInjection", "TEST_Echo"]
     rates = {f: codec.cycle_time_s(f) for f in codec.frame_names()}
     assert rates == {
         "RIG_Command": 0.001, "RIG_Heartbeat": 0.01, "STAND_Status": 0.1, "STAND_Speeds": 0.001,
         "STAND_Pressures": 0.001, "STAND_A7V": 0.001, "STAND_Torques": 0.001, "STAND_Temperatures": 0.1,
-        "TEST_FaultInjection": None,
+        "TEST_FaultInjection": None, "TEST_Echo": None, "STAND_Echo": None,
     }
     with pytest.raises(ValueError, match="no node 'EMU'"):
         codec.frames_from("EMU")
@@ -174,7 +177,9 @@ def test_ids_are_11_bit_and_commands_outrank_measurements(codec):
     ids = {f: codec.frame_id(f) for f in codec.frame_names()}
     assert all(0 <= i <= 0x7FF for i in ids.values())
     assert max(ids[f] for f in codec.frames_from("RIG")) < min(ids[f] for f in codec.frames_from("STAND"))
-    assert ids["TEST_FaultInjection"] == max(ids.values())
+    harness = {"TEST_FaultInjection", "TEST_Echo", "STAND_Echo"}          # the test harness's 0x6F0-0x6FF
+    assert all(0x6F0 <= ids[f] <= 0x6FF for f in harness)
+    assert max(ids[f] for f in ids if f not in harness) < 0x6F0
 
 
 def test_fault_target_table_names_canonical_signals(codec):
