@@ -31,7 +31,10 @@ it reaches the datastore; it enforces the map like a real device would:
   ``trace_packet`` hook);
 * a refused request changes nothing (no register, no callback, no
   ``write_seq``); refusals are counted (``writes_refused``, ``exception_XX``);
-* function codes other than 01-06, 15, 16 and 43 → 01 ILLEGAL FUNCTION;
+* 23 (read/write multiple registers, holding registers) is checked as a read
+  and a write of 16, the read first: either part refused refuses the request,
+  and nothing is written;
+* function codes other than 01-06, 15, 16, 23 and 43 → 01 ILLEGAL FUNCTION;
 * unit ids not in the map → 0B GATEWAY TARGET DEVICE FAILED TO RESPOND.
 
 Fault switches (thread-safe, take effect on the next request):
@@ -41,7 +44,7 @@ dead); :meth:`ModbusServer.exception` answers every request with an exception
 code and executes nothing.
 
 Not modelled: RS-485 timing and character gaps, per-unit silence (all units
-fall silent together), broadcast writes, function codes 07/08/11/12/17/20-24,
+fall silent together), broadcast writes, function codes 07/08/11/12/17/20-22/24,
 device-side ramps or write-to-read-back delays.
 """
 from __future__ import annotations
@@ -72,6 +75,7 @@ log = logging.getLogger(__name__)
 _READ_FC = {1: "coil", 2: "discrete_input", 3: "holding", 4: "input"}
 _WRITE_FC = {5: "coil", 15: "coil", 6: "holding", 16: "holding"}
 _PASS_FC = {43}  # read device identification: no data tables involved
+_FC_READ_WRITE = 23                       # read/write multiple registers: holding, the write first
 _MBAP_FC5 = struct.Struct(">HHHBBHH")   # MBAP header + write single coil: tid, proto, len, unit, fc, addr, value
 _COIL_VALUES = (0x0000, 0xFF00)          # the only values a write single coil may carry
 
@@ -396,24 +400,40 @@ class ModbusServer:
         return pdu
 
     def _check(self, pdu: ModbusPDU) -> int:
-        """0 if the request is allowed, else the exception code to answer with."""
+        """0 if the request is allowed, else the exception code to answer with (an allowed write is
+        committed here: registers, ``write_seq``, callbacks)."""
         fc = pdu.function_code
         if fc in _PASS_FC:
             return 0
         if pdu.dev_id not in self._units:
             return ExcCodes.GATEWAY_NO_RESPONSE
         if fc in _READ_FC:
-            table = self._index.get((pdu.dev_id, _READ_FC[fc]), {})
-            ok = all(a in table for a in range(pdu.address, pdu.address + pdu.count))
-            return 0 if ok and pdu.count > 0 else ExcCodes.ILLEGAL_ADDRESS
+            return self._check_read(pdu.dev_id, _READ_FC[fc], pdu.address, pdu.count)
+        if fc == _FC_READ_WRITE:                # the read is checked first: a refusal writes nothing
+            regs = list(pdu.write_registers)
+            if not regs or pdu.write_byte_count != 2 * len(regs) or pdu.write_count != len(regs) or (
+                    getattr(pdu, "_payload_byte_count", None) not in (None, 2 * len(regs))):
+                return ExcCodes.ILLEGAL_VALUE
+            return (self._check_read(pdu.dev_id, "holding", pdu.read_address, pdu.read_count)
+                    or self._check_write(pdu, "holding", pdu.write_address, regs))
         if fc not in _WRITE_FC:
             return ExcCodes.ILLEGAL_FUNCTION
         values: list = list(pdu.bits if fc in (5, 15) else pdu.registers)
-        start, n = pdu.address, (1 if fc in (5, 6) else pdu.count)
+        n = 1 if fc in (5, 6) else pdu.count
         if len(values) < n:
             return ExcCodes.ILLEGAL_VALUE
-        values = values[:n]
-        table = self._index.get((pdu.dev_id, _WRITE_FC[fc]), {})
+        return self._check_write(pdu, _WRITE_FC[fc], pdu.address, values[:n])
+
+    def _check_read(self, unit: int, table_name: str, start: int, count: int) -> int:
+        table = self._index.get((unit, table_name), {})
+        ok = all(a in table for a in range(start, start + count))
+        return 0 if ok and count > 0 else ExcCodes.ILLEGAL_ADDRESS
+
+    def _check_write(self, pdu: ModbusPDU, table_name: str, start: int, values: list) -> int:
+        """A write of ``values`` from ``start``: every address of a writable value, whole values, in range;
+        committed if so."""
+        n = len(values)
+        table = self._index.get((pdu.dev_id, table_name), {})
         targets: dict[str, MappedSignal] = {}
         for a in range(start, start + n):
             s = table.get(a)
@@ -421,7 +441,7 @@ class ModbusServer:
                 self._count("writes_refused")
                 return ExcCodes.ILLEGAL_ADDRESS
             targets[s.name] = s
-        if fc == 5 and not self._coil_value_ok(pdu):
+        if pdu.function_code == 5 and not self._coil_value_ok(pdu):
             self._count("writes_refused")
             return ExcCodes.ILLEGAL_VALUE
         decoded = []
@@ -435,6 +455,10 @@ class ModbusServer:
                 self._count("writes_refused")
                 return ExcCodes.ILLEGAL_VALUE
             decoded.append((s, regs, si))
+        self._commit(decoded)
+        return 0
+
+    def _commit(self, decoded: list[tuple[MappedSignal, list, float]]) -> None:
         with self._lock:
             for s, regs, si in decoded:
                 self._seq += 1
@@ -447,4 +471,3 @@ class ModbusServer:
                     cb(s.name, si)
                 except Exception:  # noqa: BLE001 - a broken callback must not kill the server
                     log.exception("Modbus write callback failed for %s", s.name)
-        return 0

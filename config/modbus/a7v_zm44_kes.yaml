@@ -41,7 +41,9 @@
 #  Access.  r = read only; rw = read and write.  A write to anything that is
 #  not rw is answered with exception 02 ILLEGAL DATA ADDRESS; function codes
 #  other than 01..06, 15, 16 (and 43 device identification) with 01 ILLEGAL
-#  FUNCTION; an unknown unit id with 0B GATEWAY TARGET FAILED TO RESPOND.
+#  FUNCTION (the emulator also serves 23, read/write multiple holding
+#  registers, a write and its read back in one request; the controller does
+#  not use it); an unknown unit id with 0B GATEWAY TARGET FAILED TO RESPOND.
 #  A write must cover whole values: half of a float32 is refused (02).
 #
 #  Polling.  The master polls every register at its device's poll_period_s

@@ -190,8 +190,31 @@ def test_undeclared_addresses_unknown_units_and_functions(server, client):
     assert rsp.isError() and rsp.exception_code == 0x02
     rsp = client.read_input_registers(0, count=1, device_id=42)
     assert rsp.isError() and rsp.exception_code == 0x0B  # gateway: target failed to respond
-    rsp = client.readwrite_registers(read_address=0, read_count=1, write_address=0, values=[1], device_id=2)
+    rsp = client.mask_write_register(address=0, and_mask=0xFFFF, or_mask=0, device_id=1)   # FC22
     assert rsp.isError() and rsp.exception_code == 0x01  # ILLEGAL FUNCTION
+    rsp = client.readwrite_registers(read_address=0, read_count=1, write_address=0, values=[1], device_id=2)
+    assert rsp.isError() and rsp.exception_code == 0x02  # FC23 on a unit without holding registers
+
+
+def _f32(rpm: float) -> list[int]:
+    return list(struct.unpack(">HH", struct.pack(">f", rpm)))
+
+
+def test_fc23_writes_then_reads_in_one_request_and_a_refused_part_writes_nothing(server, client):
+    seen = []
+    server.on_write(lambda name, value: seen.append((name, value)))
+    rsp = client.readwrite_registers(read_address=0, read_count=2, write_address=0, values=_f32(1500.0), device_id=1)
+    assert not rsp.isError() and list(rsp.registers) == _f32(1500.0)      # the write first, then the read
+    assert server.get_command("em/speed_setpoint") == pytest.approx(to_si(1500.0, "rpm", "rad/s"))
+    assert [n for n, _v in seen] == ["em/speed_setpoint"] and server.write_seq == 1
+    for bad in (dict(read_address=0, read_count=3, write_address=0, values=_f32(100.0)),   # read: unmapped 2
+                dict(read_address=0, read_count=2, write_address=0, values=_f32(100.0)[:1]),  # half a float
+                dict(read_address=0, read_count=2, write_address=10, values=[1]),             # read-only
+                dict(read_address=0, read_count=2, write_address=0, values=_f32(9000.0))):    # out of range
+        rsp = client.readwrite_registers(device_id=1, **bad)
+        assert rsp.isError() and rsp.exception_code in (0x02, 0x03), bad
+    assert server.write_seq == 1 and len(seen) == 1
+    assert client.read_holding_registers(0, count=2, device_id=1).registers == _f32(1500.0)
 
 
 # ---------------------------------------------------------------- fault switches
