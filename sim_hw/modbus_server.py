@@ -2,7 +2,10 @@
 
 The protocol stack is pymodbus' own ``ModbusTcpServer`` (the one a real
 device would be tested against) with its current datastore, one
-``SimDevice`` per unit id of the map and one ``SimData`` per signal.  The
+``SimDevice`` per unit id of the map and one ``SimData`` per signal; its
+request handler (sim_hw/modbus_handler.py) answers a decoded request in the same turn of the event loop
+(pymodbus' own takes three, through ``call_soon`` and the loop's self-pipe:
+a request cost ≈ 200 µs of server time here, ≈ 120 µs so).  The
 server runs in a background thread with its own asyncio loop and binds the
 address of the map's transport section (127.0.0.1 in the shipped map; a
 wildcard address is refused).
@@ -60,12 +63,12 @@ from typing import Callable, Mapping, Sequence
 from pymodbus.constants import ExcCodes
 from pymodbus.exceptions import ModbusException
 from pymodbus.pdu import ExceptionResponse, ModbusPDU
-from pymodbus.server import ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 
 from drivers.modbus_map import TABLES, MappedSignal, RegisterMap
 from rig.errors import ConfigError, DriverError
 from rig.units import to_si
+from sim_hw.modbus_handler import TcpServer
 
 __all__ = ["ModbusServer", "ExcCodes"]
 
@@ -134,7 +137,7 @@ class ModbusServer:
         self._exc_code = 0
         self._stats: Counter[str] = Counter()
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._server: ModbusTcpServer | None = None
+        self._server: TcpServer | None = None
         self._thread: threading.Thread | None = None
         self._address: tuple[str, int] | None = None
         self._raw = b""     # the request bytes the next trace_pdu call decodes (see _packet)
@@ -223,7 +226,7 @@ class ModbusServer:
     async def _listen(self) -> None:
         with self._lock:
             devices = [self._device(unit) for unit in sorted(self._units)]
-        self._server = ModbusTcpServer(devices, address=self._bind, trace_pdu=self._gate,
+        self._server = TcpServer(devices, address=self._bind, trace_pdu=self._gate,
                                        trace_packet=self._packet, trace_connect=self._on_connect)
         await self._server.serve_forever(background=True)
         sock = self._server.transport.sockets[0]  # type: ignore[union-attr]
