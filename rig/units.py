@@ -177,7 +177,20 @@ def _describe(expected: str) -> str:
     return f"a quantity in {_pretty(expected)}"
 
 
+#: (unit, expected unit) -> (scale, offset) of every conversion found so far: a unit's spelling is
+#: normalized by regular expressions, which cost more than the conversion (the stand emulator converts
+#: a few hundred Modbus values per second)
+_FACTORS: dict[tuple[str, str], tuple[float, float]] = {}
+
+
 def _factor(unit: str, expected_unit: str, text: str) -> tuple[float, float]:
+    found = _FACTORS.get((unit, expected_unit))
+    if found is None:
+        found = _FACTORS[(unit, expected_unit)] = _find_factor(unit, expected_unit, text)
+    return found
+
+
+def _find_factor(unit: str, expected_unit: str, text: str) -> tuple[float, float]:
     exp = normalize_unit(expected_unit)
     u = normalize_unit(unit)
     table = _table(exp) or {exp: (1.0, 0.0)}
