@@ -42,8 +42,9 @@ from numba import njit
 
 from drivers.can_codec import DecodeError
 from drivers.can_plan import F_EXTENDED, F_ID, F_LENGTH, NO_COUNTER, PACK_OK, CanPlan, decode_frame
-from drivers.can_records import RECORD_SIZE, pack_records
+from drivers.can_records import D_BAD, D_ERRNO, D_RECORDS, RECORD_SIZE, pack_records, recv_datagrams
 from drivers.can_unix import MAX_BATCH
+from drivers.posix_calls import AVAILABLE as POSIX_CALLS
 from drivers.wire_io import WarnLimiter
 
 log = logging.getLogger("sim_hw.emulator")
@@ -272,7 +273,14 @@ class CanSide:
         """``rig_unix``: every queued datagram's records, decoded by the compiled codec (a frame that is
         not of a known id and length goes through the ``can.Message`` path, which names what is wrong)."""
         try:
-            size, _ = self.bus.drain_records(self._rx_buf)
+            if self._rx_compiled:               # the reads in one compiled call, counted by the bus
+                rep = self._rx_report
+                size = recv_datagrams(self._rx_fd, self._rx_buf, 64, rep)
+                self.bus.count_drained(int(rep[D_RECORDS]), int(rep[D_BAD]))
+                if rep[D_ERRNO]:
+                    raise can.CanError(f"rig_unix: receive failed: errno {int(rep[D_ERRNO])}")
+            else:
+                size, _ = self.bus.drain_records(self._rx_buf)
         except can.CanError:
             self._count("can_rx_errors")
             return
@@ -301,6 +309,8 @@ class CanSide:
         except (AttributeError, NotImplementedError, OSError, ValueError):
             fd = -1
         self._rx_fd = fd if isinstance(fd, int) and fd >= 0 else -1
+        self._rx_compiled = POSIX_CALLS and self._rx_records and self._rx_fd >= 0 and hasattr(self.bus, "count_drained")
+        self._rx_report = np.zeros(6, dtype=np.int64)
         self._rx_buf = np.zeros(RECORD_SIZE * MAX_BATCH * 16, dtype=np.uint8)
         self._rx_out = np.zeros(max(1, len(plan.signal_names)))
         self._rx_known = {}
@@ -310,6 +320,8 @@ class CanSide:
             rows = tuple((plan.signal_names[j], j) for j in plan.rows(k))
             self._rx_known[(int(f[F_ID]), bool(f[F_EXTENDED]))] = (k, name, int(f[F_LENGTH]), rows)
         decode_frame(plan.frames, plan.sig_int, plan.sig_real, 0, self._rx_buf, 0, self._rx_out)   # load it now
+        if self._rx_compiled:
+            recv_datagrams(-1, self._rx_buf, 0, self._rx_report)
 
     def _rx_ranges(self) -> dict[str, list[tuple[str, float, float]]]:
         """Per frame the emulator reads: (signal, lowest, highest acceptable SI value), half a bit of slack."""
