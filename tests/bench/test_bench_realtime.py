@@ -4,9 +4,8 @@
   ``stand_soak.yaml`` against the emulator, with the MCAP logger and live
   traces running — next to ``cyclictest`` (Debian rt-tests) measured in the
   same minutes on the same machine (the host's own stalls);
-* command -> measurement round trips through the emulator: on CAN (a
-  TEST_FaultInjection bias on p_A until a STAND_Pressures frame shows it) and
-  on Modbus (a coil write until a read returns it).
+* the round trips through the emulator (CAN echo, command -> measurement,
+  Modbus write + read back) are tests/bench/test_bench_echo.py's.
 
 Figures are printed and written to ``out/bench/realtime.json``; nothing is
 asserted about time.
@@ -18,7 +17,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -77,62 +75,3 @@ def test_bench_loop_lateness_against_cyclictest(tmp_path):
           f"max {ours['lateness_us']['max']:.0f} us, {ours['late_ticks_per_min']:.0f} late ticks/min; "
           f"cyclictest same minutes: {ref['late_per_min']:.0f} cycles/min later than 1 ms, max {ref['max_us']} us "
           f"-> ratio {res['ratio_late_per_min']:.2f}; log rows lost {ours['log_rows_lost']}")
-
-
-def test_bench_round_trips_through_the_emulator():
-    import can
-    from pymodbus.client import ModbusTcpClient
-
-    from drivers.can_codec import CanCodec
-    from rig.run_setup import DEFAULT_DBC, emulator_process
-
-    codec = CanCodec(DEFAULT_DBC)
-    stand = ROOT / "config" / "stands" / "a7v_zm44_kes.yaml"
-    res = {}
-    with emulator_process(stand, []) as emu:
-        bus = can.Bus(interface="rig_unix", channel=emu["can_channel"])
-        try:
-            rtt = []
-            for i in range(300):
-                on = i % 2 == 0
-                bus.send(codec.encode("TEST_FaultInjection", {"test/fault_id": 3, "test/fault_target": 4,
-                                                              "test/fault_on": 1 if on else 0,
-                                                              "test/fault_value": 2e5}, counter=i))
-                t0 = time.perf_counter()
-                while time.perf_counter() - t0 < 1.0:
-                    msg = bus.recv(0.1)
-                    if msg is None:
-                        continue
-                    try:
-                        name, vals, _c = codec.decode(msg)
-                    except Exception:
-                        continue
-                    if name == "STAND_Pressures" and (vals["hst/pressure"] > 1.5e5) == on:
-                        rtt.append(time.perf_counter() - t0)
-                        break
-            res["can_command_to_measurement_ms"] = {
-                "p50": float(np.percentile(rtt, 50) * 1e3), "p99": float(np.percentile(rtt, 99) * 1e3),
-                "n": len(rtt)}
-        finally:
-            bus.shutdown()
-        client = ModbusTcpClient("127.0.0.1", port=int(emu["modbus_port"]), timeout=1.0)
-        client.connect()
-        try:
-            rtt = []
-            for i in range(300):
-                t0 = time.perf_counter()
-                client.write_coil(1, bool(i % 2), device_id=2)          # valve/px10_reverse
-                r = client.read_coils(1, count=1, device_id=2)
-                if not r.isError() and bool(r.bits[0]) == bool(i % 2):
-                    rtt.append(time.perf_counter() - t0)
-            res["modbus_write_then_read_ms"] = {
-                "p50": float(np.percentile(rtt, 50) * 1e3), "p99": float(np.percentile(rtt, 99) * 1e3),
-                "n": len(rtt)}
-        finally:
-            client.close()
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "round_trips.json").write_text(json.dumps(res, indent=1))
-    c, mb = res["can_command_to_measurement_ms"], res["modbus_write_then_read_ms"]
-    print(f"\nround trips through the emulator: CAN command -> measurement p50 {c['p50']:.2f} ms, "
-          f"p99 {c['p99']:.2f} ms (n={c['n']}); Modbus write + read p50 {mb['p50']:.2f} ms, "
-          f"p99 {mb['p99']:.2f} ms (n={mb['n']})")
