@@ -343,9 +343,12 @@ def test_every_write_the_map_does_not_declare_rw_is_refused_and_changes_nothing(
         # functions and units
         ("mask write on the setpoint (fc 22)", client.mask_write_register(address=sp.address, and_mask=0,
                                                                          or_mask=0xFFFF, device_id=sp.unit_id), 0x01),
-        ("read/write registers (fc 23)", client.readwrite_registers(read_address=0, read_count=1,
-                                                                    write_address=sp.address, values=[1],
-                                                                    device_id=sp.unit_id), 0x01),
+        ("read/write registers (fc 23) writing half the setpoint",
+         client.readwrite_registers(read_address=0, read_count=1, write_address=sp.address, values=[1],
+                                    device_id=sp.unit_id), 0x02),
+        ("read/write registers (fc 23) reading an unmapped register",
+         client.readwrite_registers(read_address=2, read_count=1, write_address=sp.address,
+                                    values=[0x4000, 0], device_id=sp.unit_id), 0x02),
         ("enable on an unknown unit", client.write_coil(en.address, True, device_id=42), 0x0B),
         ("enable as a broadcast (unit 0)", client.write_coil(en.address, True, device_id=0), 0x0B),
     ]
@@ -362,7 +365,8 @@ def test_every_write_the_map_does_not_declare_rw_is_refused_and_changes_nothing(
     assert server.get_command("em/enable") == 0.0 and server.get_command("em/speed_setpoint") == 0.0
     stats = server.stats()
     assert stats.get("writes", 0) == stats0.get("writes", 0)
-    assert stats["writes_refused"] - stats0.get("writes_refused", 0) == refused - 4    # fc 22, 23, units: not writes
+    # fc 22, fc 23 refused for its read part (nothing written: not a refused write), units: not writes
+    assert stats["writes_refused"] - stats0.get("writes_refused", 0) == refused - 4
     # and the declared commands are still writable
     assert not client.write_coil(en.address, True, device_id=en.unit_id).isError()
     assert not client.write_registers(sp.address, list(struct.unpack(">HH", struct.pack(">f", 1450.0))),
