@@ -235,8 +235,9 @@ class CanSide:
                 return
             try:
                 ready = select.select((fd,), (), (), left / 1e9)[0]
-            except (OSError, ValueError):       # the bus was closed under us: sleep the rest
+            except (OSError, ValueError):       # the bus was closed under us: sleep from now on
                 self._rx_fd = fd = -1
+                self._rx_compiled = False
                 continue
             if ready:
                 self._n["rx_wakeups"] += 1
