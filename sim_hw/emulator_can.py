@@ -42,7 +42,7 @@ from numba import njit
 
 from drivers.can_codec import DecodeError
 from drivers.can_plan import F_EXTENDED, F_ID, F_LENGTH, NO_COUNTER, PACK_OK, CanPlan, decode_frame
-from drivers.can_records import D_BAD, D_ERRNO, D_RECORDS, RECORD_SIZE, pack_records, recv_datagrams
+from drivers.can_records import D_BAD, D_ERRNO, D_RECORDS, RECORD_SIZE, pack_records, pack_send, recv_datagrams
 from drivers.can_unix import MAX_BATCH
 from drivers.posix_calls import AVAILABLE as POSIX_CALLS
 from drivers.wire_io import WarnLimiter
@@ -79,10 +79,15 @@ class CanSide:
         self._tx_codes = np.zeros(len(self._tx), dtype=np.int64)
         self._tx_buf = np.zeros(RECORD_SIZE * len(self._tx), dtype=np.uint8)
         self._tx_records = hasattr(self.bus, "send_records")
+        self._tx_fds = POSIX_CALLS and hasattr(self.bus, "peer_fds") and hasattr(self.bus, "settle_sent")
+        self._tx_errors = np.zeros(4, dtype=np.int64)
         p = self._tx_plan                       # load the kernel now: its first call costs 0.1-0.3 s
         pack_records(p.frames, p.sig_int, p.sig_real, self._tx_ks[:0], self._tx_vec, self._tx_counters[:0], 0.0,
                      self._tx_buf, self._tx_codes[:0])
         _all_within(self._tx_vec, self._tx_lo, self._tx_hi)
+        if POSIX_CALLS:
+            pack_send(p.frames, p.sig_int, p.sig_real, self._tx_ks[:0], self._tx_vec, self._tx_counters[:0], 0.0,
+                      self._tx_buf, self._tx_codes[:0], np.zeros(0, dtype=np.int64), self._tx_errors)
         self._tx_modulus = {name: self.codec.counter_modulus(name) for name, _p, _s in self._tx}
         self._tx_slice, start = {}, 0
         for name, _p, sigs in self._tx:
@@ -117,18 +122,13 @@ class CanSide:
             vec[i] = values[name]
         counters[0] = self._echo_counter
         self._echo_counter = (self._echo_counter + 1) % self._echo_modulus
-        size = pack_records(p.frames, p.sig_int, p.sig_real, ks, vec, counters, time.time(), buf, codes)
         try:
-            if size == 0:
-                raise ValueError("echo token not encodable")
-            if self._tx_records:
-                self.bus.send_records(buf[:size])
-            else:
-                self.bus.send(can.Message(arbitration_id=self.codec.frame_id(ECHO_ANSWER), is_extended_id=False,
-                                          data=buf[20:20 + int(buf[16])].tobytes()))
+            sent = self._pack_send(p, ks, vec, counters, codes, buf)
         except (can.CanError, ValueError) as exc:
             self._count("can_tx_errors")
             self._warn("echo_failed", ECHO_ANSWER, f"cannot send {ECHO_ANSWER}: {exc}")
+            return
+        if sent == 0:                               # did not pack (counted in can_tx_errors)
             return
         self._count("echoes")
         self._n["can_tx"] += 1
@@ -175,28 +175,50 @@ class CanSide:
 
     def _send_batch(self, n: int) -> None:
         plan = self._tx_plan
-        size = pack_records(plan.frames, plan.sig_int, plan.sig_real, self._tx_ks[:n], self._tx_vec,
-                            self._tx_counters[:n], time.time(), self._tx_buf, self._tx_codes[:n])
-        bad = int((self._tx_codes[:n] != PACK_OK).sum())
-        if bad:
-            self._n["can_tx_errors"] += bad
-        if size == 0:
-            return
         try:
-            if self._tx_records:
-                self.bus.send_records(self._tx_buf[:size])
-            else:
-                for off in range(0, size, RECORD_SIZE):
-                    rec = self._tx_buf[off:off + RECORD_SIZE]
-                    ident = int.from_bytes(rec[4:8].tobytes(), "little")
-                    self.bus.send(can.Message(arbitration_id=ident, is_extended_id=bool(rec[1] & 1),
-                                              data=rec[20:20 + int(rec[16])].tobytes()))
+            size = self._pack_send(plan, self._tx_ks[:n], self._tx_vec, self._tx_counters[:n], self._tx_codes[:n],
+                                   self._tx_buf)
         except (can.CanError, ValueError) as exc:
-            self._n["can_tx_errors"] += size // RECORD_SIZE
-            if self._n["can_tx_errors"] <= size // RECORD_SIZE:
+            self._n["can_tx_errors"] += n
+            if self._n["can_tx_errors"] <= n:
                 log.warning("emulator: cannot send STAND frames: %s", exc)
             return
         self._n["can_tx"] += size // RECORD_SIZE
+
+    def _pack_send(self, plan: CanPlan, ks: np.ndarray, vec: np.ndarray, counters: np.ndarray, codes: np.ndarray,
+                   buf: np.ndarray) -> int:
+        """Frames ``ks`` of ``vec`` packed and sent as one datagram; returns the bytes sent (a frame that does
+        not pack is counted in ``can_tx_errors`` and left out).  On ``rig_unix`` packed and sent to every
+        peer by one kernel call (:func:`drivers.can_records.pack_send`), a full or gone peer settled by the bus.
+
+        Raises:
+            can.CanError: The bus failed.
+        """
+        n, fds = ks.shape[0], None
+        if self._tx_fds:
+            fds = self.bus.peer_fds()
+            if fds.shape[0] > self._tx_errors.shape[0]:
+                self._tx_errors = np.zeros(fds.shape[0], dtype=np.int64)
+            size = pack_send(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, time.time(), buf, codes,
+                             fds, self._tx_errors)
+        else:
+            size = pack_records(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, time.time(), buf, codes)
+        if size != n * RECORD_SIZE:                 # (pack_send then sent nothing)
+            self._n["can_tx_errors"] += int((codes != PACK_OK).sum())
+            fds = None
+        if size == 0:
+            return 0
+        if fds is not None:
+            self.bus.settle_sent(buf[:size], n, fds, self._tx_errors)
+        elif self._tx_records:
+            self.bus.send_records(buf[:size])
+        else:
+            for off in range(0, size, RECORD_SIZE):
+                rec = buf[off:off + RECORD_SIZE]
+                ident = int.from_bytes(rec[4:8].tobytes(), "little")
+                self.bus.send(can.Message(arbitration_id=ident, is_extended_id=bool(rec[1] & 1),
+                                          data=rec[20:20 + int(rec[16])].tobytes()))
+        return size
 
     def _send(self, name: str, values: dict[str, float], count_drop: bool = True) -> None:
         counter = self._tx_counter[name]
