@@ -25,6 +25,7 @@ async def _finish(coro, waited) -> None:
         if waited is None:
             await asyncio.sleep(0)
         else:
+            waited._asyncio_future_blocking = False     # taken, as a task takes what a coroutine yields
             try:
                 await waited
             except BaseException:  # noqa: BLE001 - the coroutine sees the outcome when it is resumed

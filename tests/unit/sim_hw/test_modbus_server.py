@@ -385,3 +385,29 @@ def test_mbpoll_reads_and_writes_the_emulator(rmap, server):
         r = mbpoll(port, "-a", "2", "-t", table, "-r", "1", "127.0.0.1", value)
         assert r.returncode != 0 and "Illegal data address" in r.stdout + r.stderr
     assert server.write_seq == 3
+
+
+def test_a_request_that_waits_is_finished_as_a_task_with_its_outcome():
+    """The handler drives a request's coroutine by hand; one that waits (the datastore never does) goes on
+    as a task, and sees what it waited for -- a result or an exception."""
+    import asyncio
+
+    from sim_hw.modbus_handler import _finish
+
+    async def main(outcome):
+        loop = asyncio.get_running_loop()
+        fut, got = loop.create_future(), []
+
+        async def request():
+            await asyncio.sleep(0)
+            got.append(await fut)
+
+        coro = request()
+        task = loop.create_task(_finish(coro, coro.send(None)))      # the first step, by hand
+        loop.call_later(0.01, outcome, fut)
+        await task
+        return got
+
+    assert asyncio.run(main(lambda f: f.set_result(42))) == [42]
+    with pytest.raises(KeyError):
+        asyncio.run(main(lambda f: f.set_exception(KeyError("x"))))
