@@ -79,7 +79,7 @@ class CanSide:
         self._tx_codes = np.zeros(len(self._tx), dtype=np.int64)
         self._tx_buf = np.zeros(RECORD_SIZE * len(self._tx), dtype=np.uint8)
         self._tx_records = hasattr(self.bus, "send_records")
-        self._tx_fds = POSIX_CALLS and hasattr(self.bus, "peer_fds") and hasattr(self.bus, "settle_sent")
+        self._tx_fds = POSIX_CALLS and hasattr(self.bus, "peer_fds") and hasattr(self.bus, "count_sent")
         self._tx_errors = np.zeros(4, dtype=np.int64)
         p = self._tx_plan                       # load the kernel now: its first call costs 0.1-0.3 s
         pack_records(p.frames, p.sig_int, p.sig_real, self._tx_ks[:0], self._tx_vec, self._tx_counters[:0], 0.0,
@@ -185,6 +185,18 @@ class CanSide:
             return
         self._n["can_tx"] += size // RECORD_SIZE
 
+    def _send_records(self, size: int) -> None:
+        """Send the first ``size`` bytes of ``self._tx_buf``, whole records packed by the caller (a stand's
+        compiled iteration), as one datagram on ``rig_unix``."""
+        try:
+            self._send_packed(self._tx_buf, size)
+        except (can.CanError, ValueError) as exc:
+            self._n["can_tx_errors"] += size // RECORD_SIZE
+            if self._n["can_tx_errors"] <= size // RECORD_SIZE:
+                log.warning("emulator: cannot send STAND frames: %s", exc)
+            return
+        self._n["can_tx"] += size // RECORD_SIZE
+
     def _pack_send(self, plan: CanPlan, ks: np.ndarray, vec: np.ndarray, counters: np.ndarray, codes: np.ndarray,
                    buf: np.ndarray) -> int:
         """Frames ``ks`` of ``vec`` packed and sent as one datagram; returns the bytes sent (a frame that does
@@ -203,22 +215,30 @@ class CanSide:
                              fds, self._tx_errors)
         else:
             size = pack_records(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, time.time(), buf, codes)
+        if size < 0:                                # pack_send: a peer's queue full or a peer gone
+            self.bus.settle_sent(buf[:n * RECORD_SIZE], n, fds, self._tx_errors)
+            return n * RECORD_SIZE
         if size != n * RECORD_SIZE:                 # (pack_send then sent nothing)
             self._n["can_tx_errors"] += int((codes != PACK_OK).sum())
             fds = None
         if size == 0:
             return 0
         if fds is not None:
-            self.bus.settle_sent(buf[:size], n, fds, self._tx_errors)
-        elif self._tx_records:
-            self.bus.send_records(buf[:size])
+            self.bus.count_sent(n, fds.shape[0])   # every peer took it
         else:
-            for off in range(0, size, RECORD_SIZE):
-                rec = buf[off:off + RECORD_SIZE]
-                ident = int.from_bytes(rec[4:8].tobytes(), "little")
-                self.bus.send(can.Message(arbitration_id=ident, is_extended_id=bool(rec[1] & 1),
-                                          data=rec[20:20 + int(rec[16])].tobytes()))
+            self._send_packed(buf, size)
         return size
+
+    def _send_packed(self, buf: np.ndarray, size: int) -> None:
+        """``buf[:size]`` (whole records) as one datagram on ``rig_unix``, frame by frame elsewhere."""
+        if self._tx_records:
+            self.bus.send_records(buf[:size])
+            return
+        for off in range(0, size, RECORD_SIZE):
+            rec = buf[off:off + RECORD_SIZE]
+            ident = int.from_bytes(rec[4:8].tobytes(), "little")
+            self.bus.send(can.Message(arbitration_id=ident, is_extended_id=bool(rec[1] & 1),
+                                      data=rec[20:20 + int(rec[16])].tobytes()))
 
     def _send(self, name: str, values: dict[str, float], count_drop: bool = True) -> None:
         counter = self._tx_counter[name]
