@@ -24,10 +24,16 @@ kind and frame, then at most one summary line per kind every 10 s through
   previous command stays in force (and a refused heartbeat frame does not
   feed the watchdog);
 * a frame of another STAND node: ``can_rx_ignored``.
+
+A ``TEST_Echo`` frame is answered at once with ``STAND_Echo`` carrying its token (``echoes``), from
+wherever the loop takes it: the loop waits for its next tick on the receive socket
+(:meth:`CanSide._wait_tick`), so a frame that arrives between ticks is read when it arrives -- a
+command is applied then, an echo answered then -- not at the next tick.
 """
 from __future__ import annotations
 
 import logging
+import select
 import time
 
 import can
@@ -36,11 +42,15 @@ from numba import njit
 
 from drivers.can_codec import DecodeError
 from drivers.can_plan import F_EXTENDED, F_ID, F_LENGTH, NO_COUNTER, PACK_OK, CanPlan, decode_frame
-from drivers.can_records import RECORD_SIZE, pack_records
+from drivers.can_records import D_BAD, D_ERRNO, D_RECORDS, RECORD_SIZE, pack_records, pack_send, recv_datagrams
 from drivers.can_unix import MAX_BATCH
+from drivers.posix_calls import AVAILABLE as POSIX_CALLS
 from drivers.wire_io import WarnLimiter
 
 log = logging.getLogger("sim_hw.emulator")
+
+#: the test harness's echo request and the emulator's answer (optional in a DBC: see _echo_setup)
+ECHO_REQUEST, ECHO_ANSWER = "TEST_Echo", "STAND_Echo"
 
 
 @njit(cache=True, _nrt=False)
@@ -69,15 +79,59 @@ class CanSide:
         self._tx_codes = np.zeros(len(self._tx), dtype=np.int64)
         self._tx_buf = np.zeros(RECORD_SIZE * len(self._tx), dtype=np.uint8)
         self._tx_records = hasattr(self.bus, "send_records")
+        self._tx_fds = POSIX_CALLS and hasattr(self.bus, "peer_fds") and hasattr(self.bus, "count_sent")
+        self._tx_errors = np.zeros(4, dtype=np.int64)
         p = self._tx_plan                       # load the kernel now: its first call costs 0.1-0.3 s
         pack_records(p.frames, p.sig_int, p.sig_real, self._tx_ks[:0], self._tx_vec, self._tx_counters[:0], 0.0,
                      self._tx_buf, self._tx_codes[:0])
         _all_within(self._tx_vec, self._tx_lo, self._tx_hi)
+        if POSIX_CALLS:
+            pack_send(p.frames, p.sig_int, p.sig_real, self._tx_ks[:0], self._tx_vec, self._tx_counters[:0], 0.0,
+                      self._tx_buf, self._tx_codes[:0], np.zeros(0, dtype=np.int64), self._tx_errors)
         self._tx_modulus = {name: self.codec.counter_modulus(name) for name, _p, _s in self._tx}
         self._tx_slice, start = {}, 0
         for name, _p, sigs in self._tx:
             self._tx_slice[name] = (start, start + len(sigs))
             start += len(sigs)
+        self._echo_setup()
+
+    def _echo_setup(self) -> None:
+        """The echo answer's plan, when the DBC has the request and the answer (``TEST_Echo`` in,
+        ``STAND_Echo`` out, one token each); without them a ``TEST_Echo`` is not expected."""
+        names = self.codec.frame_names()
+        self._echo = None
+        if ECHO_REQUEST not in names or ECHO_ANSWER not in names:
+            return
+        layout = tuple(self.codec.frame_signals(ECHO_ANSWER))
+        plan = CanPlan(self.codec, layout)
+        self._echo = (plan, np.array([plan.frame(ECHO_ANSWER)], dtype=np.int64), np.zeros(len(layout)),
+                      np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(RECORD_SIZE, dtype=np.uint8))
+        self._echo_counter = 0
+        self._echo_modulus = self.codec.counter_modulus(ECHO_ANSWER)
+        self._echo_in = tuple(self.codec.frame_signals(ECHO_REQUEST))
+        p, ks, vec, counters, codes, buf = self._echo
+        pack_records(p.frames, p.sig_int, p.sig_real, ks[:0], vec, counters[:0], 0.0, buf, codes[:0])   # load it now
+
+    def _answer_echo(self, values: dict[str, float]) -> None:
+        """Send ``STAND_Echo`` with the request's token at once, outside the cyclic schedule (one datagram)."""
+        if self._echo is None:
+            self._count("can_rx_ignored")
+            return
+        p, ks, vec, counters, codes, buf = self._echo
+        for i, name in enumerate(self._echo_in):
+            vec[i] = values[name]
+        counters[0] = self._echo_counter
+        self._echo_counter = (self._echo_counter + 1) % self._echo_modulus
+        try:
+            sent = self._pack_send(p, ks, vec, counters, codes, buf)
+        except (can.CanError, ValueError) as exc:
+            self._count("can_tx_errors")
+            self._warn("echo_failed", ECHO_ANSWER, f"cannot send {ECHO_ANSWER}: {exc}")
+            return
+        if sent == 0:                               # did not pack (counted in can_tx_errors)
+            return
+        self._count("echoes")
+        self._n["can_tx"] += 1
 
     def _publish(self, now: int) -> None:
         """Every due STAND frame of this iteration, packed by the compiled codec and sent as one batch."""
@@ -121,31 +175,70 @@ class CanSide:
 
     def _send_batch(self, n: int) -> None:
         plan = self._tx_plan
-        size = pack_records(plan.frames, plan.sig_int, plan.sig_real, self._tx_ks[:n], self._tx_vec,
-                            self._tx_counters[:n], time.time(), self._tx_buf, self._tx_codes[:n])
-        bad = int((self._tx_codes[:n] != PACK_OK).sum())
-        if bad:
-            self._n["can_tx_errors"] += bad
-        if size:
-            self._send_records(size)
+        try:
+            size = self._pack_send(plan, self._tx_ks[:n], self._tx_vec, self._tx_counters[:n], self._tx_codes[:n],
+                                   self._tx_buf)
+        except (can.CanError, ValueError) as exc:
+            self._n["can_tx_errors"] += n
+            if self._n["can_tx_errors"] <= n:
+                log.warning("emulator: cannot send STAND frames: %s", exc)
+            return
+        self._n["can_tx"] += size // RECORD_SIZE
 
     def _send_records(self, size: int) -> None:
-        """Send the first ``size`` bytes of ``self._tx_buf``, whole records (one datagram on ``rig_unix``)."""
+        """Send the first ``size`` bytes of ``self._tx_buf``, whole records packed by the caller (a stand's
+        compiled iteration), as one datagram on ``rig_unix``."""
         try:
-            if self._tx_records:
-                self.bus.send_records(self._tx_buf[:size])
-            else:
-                for off in range(0, size, RECORD_SIZE):
-                    rec = self._tx_buf[off:off + RECORD_SIZE]
-                    ident = int.from_bytes(rec[4:8].tobytes(), "little")
-                    self.bus.send(can.Message(arbitration_id=ident, is_extended_id=bool(rec[1] & 1),
-                                              data=rec[20:20 + int(rec[16])].tobytes()))
+            self._send_packed(self._tx_buf, size)
         except (can.CanError, ValueError) as exc:
             self._n["can_tx_errors"] += size // RECORD_SIZE
             if self._n["can_tx_errors"] <= size // RECORD_SIZE:
                 log.warning("emulator: cannot send STAND frames: %s", exc)
             return
         self._n["can_tx"] += size // RECORD_SIZE
+
+    def _pack_send(self, plan: CanPlan, ks: np.ndarray, vec: np.ndarray, counters: np.ndarray, codes: np.ndarray,
+                   buf: np.ndarray) -> int:
+        """Frames ``ks`` of ``vec`` packed and sent as one datagram; returns the bytes sent (a frame that does
+        not pack is counted in ``can_tx_errors`` and left out).  On ``rig_unix`` packed and sent to every
+        peer by one kernel call (:func:`drivers.can_records.pack_send`), a full or gone peer settled by the bus.
+
+        Raises:
+            can.CanError: The bus failed.
+        """
+        n, fds = ks.shape[0], None
+        if self._tx_fds:
+            fds = self.bus.peer_fds()
+            if fds.shape[0] > self._tx_errors.shape[0]:
+                self._tx_errors = np.zeros(fds.shape[0], dtype=np.int64)
+            size = pack_send(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, time.time(), buf, codes,
+                             fds, self._tx_errors)
+        else:
+            size = pack_records(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, time.time(), buf, codes)
+        if size < 0:                                # pack_send: a peer's queue full or a peer gone
+            self.bus.settle_sent(buf[:n * RECORD_SIZE], n, fds, self._tx_errors)
+            return n * RECORD_SIZE
+        if size != n * RECORD_SIZE:                 # (pack_send then sent nothing)
+            self._n["can_tx_errors"] += int((codes != PACK_OK).sum())
+            fds = None
+        if size == 0:
+            return 0
+        if fds is not None:
+            self.bus.count_sent(n, fds.shape[0])   # every peer took it
+        else:
+            self._send_packed(buf, size)
+        return size
+
+    def _send_packed(self, buf: np.ndarray, size: int) -> None:
+        """``buf[:size]`` (whole records) as one datagram on ``rig_unix``, frame by frame elsewhere."""
+        if self._tx_records:
+            self.bus.send_records(buf[:size])
+            return
+        for off in range(0, size, RECORD_SIZE):
+            rec = buf[off:off + RECORD_SIZE]
+            ident = int.from_bytes(rec[4:8].tobytes(), "little")
+            self.bus.send(can.Message(arbitration_id=ident, is_extended_id=bool(rec[1] & 1),
+                                      data=rec[20:20 + int(rec[16])].tobytes()))
 
     def _send(self, name: str, values: dict[str, float], count_drop: bool = True) -> None:
         counter = self._tx_counter[name]
@@ -165,6 +258,34 @@ class CanSide:
         self._n["can_tx"] += 1
 
     # ------------------------------------------------------------------ reception (in the loop)
+    def _wait_tick(self, deadline_ns: int) -> None:
+        """Wait for the next tick's deadline (``time.perf_counter_ns``) on the CAN receive socket.
+
+        A frame that arrives meanwhile is taken at once (:meth:`_drain_rx`) and a command it carries
+        applied to the model before the next tick is computed; an echo request is answered from there.
+        The tick schedule is the caller's: this returns at the deadline whatever arrived.  ``select``
+        (microsecond timeout; ``poll`` and ``epoll`` round up to a millisecond) on the bus's
+        :meth:`fileno`; a bus without one is slept past as before.
+        """
+        fd = self._rx_fd
+        while True:
+            left = deadline_ns - time.perf_counter_ns()
+            if left <= 0:
+                return
+            if fd < 0:
+                time.sleep(left / 1e9)
+                return
+            try:
+                ready = select.select((fd,), (), (), left / 1e9)[0]
+            except (OSError, ValueError):       # the bus was closed under us: sleep from now on
+                self._rx_fd = fd = -1
+                self._rx_compiled = False
+                continue
+            if ready:
+                self._n["rx_wakeups"] += 1
+                self._drain_rx()
+                self._apply_commands()
+
     def _drain_rx(self, limit: int = 256) -> None:
         """Take every frame that has arrived, without waiting (at most ``limit``), in the loop's thread.
 
@@ -195,7 +316,14 @@ class CanSide:
         """``rig_unix``: every queued datagram's records, decoded by the compiled codec (a frame that is
         not of a known id and length goes through the ``can.Message`` path, which names what is wrong)."""
         try:
-            size, _ = self.bus.drain_records(self._rx_buf)
+            if self._rx_compiled:               # the reads in one compiled call, counted by the bus
+                rep = self._rx_report
+                size = recv_datagrams(self._rx_fd, self._rx_buf, 64, rep)
+                self.bus.count_drained(int(rep[D_RECORDS]), int(rep[D_BAD]))
+                if rep[D_ERRNO]:
+                    raise can.CanError(f"rig_unix: receive failed: errno {int(rep[D_ERRNO])}")
+            else:
+                size, _ = self.bus.drain_records(self._rx_buf)
         except can.CanError:
             self._count("can_rx_errors")
             return
@@ -219,6 +347,13 @@ class CanSide:
         """What the compiled receive path needs: every frame by (id, extended) and its signal rows."""
         plan = self._tx_plan
         self._rx_records = hasattr(self.bus, "drain_records")
+        try:
+            fd = self.bus.fileno()
+        except (AttributeError, NotImplementedError, OSError, ValueError):
+            fd = -1
+        self._rx_fd = fd if isinstance(fd, int) and fd >= 0 else -1
+        self._rx_compiled = POSIX_CALLS and self._rx_records and self._rx_fd >= 0 and hasattr(self.bus, "count_drained")
+        self._rx_report = np.zeros(6, dtype=np.int64)
         self._rx_buf = np.zeros(RECORD_SIZE * MAX_BATCH * 16, dtype=np.uint8)
         self._rx_out = np.zeros(max(1, len(plan.signal_names)))
         self._rx_known = {}
@@ -228,6 +363,8 @@ class CanSide:
             rows = tuple((plan.signal_names[j], j) for j in plan.rows(k))
             self._rx_known[(int(f[F_ID]), bool(f[F_EXTENDED]))] = (k, name, int(f[F_LENGTH]), rows)
         decode_frame(plan.frames, plan.sig_int, plan.sig_real, 0, self._rx_buf, 0, self._rx_out)   # load it now
+        if self._rx_compiled:
+            recv_datagrams(-1, self._rx_buf, 0, self._rx_report)
 
     def _rx_ranges(self) -> dict[str, list[tuple[str, float, float]]]:
         """Per frame the emulator reads: (signal, lowest, highest acceptable SI value), half a bit of slack."""
@@ -313,6 +450,8 @@ class CanSide:
             self._hb_last_ns = time.perf_counter_ns()
             self._hb_seen = True
             self._count("heartbeats")
+        elif name == ECHO_REQUEST:
+            self._answer_echo(values)
         elif name == "TEST_FaultInjection":
             try:
                 what = self.faults.apply_frame(values)
