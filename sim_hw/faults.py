@@ -32,8 +32,22 @@ see the same numbers.
 
 Another stand's emulator subclasses :class:`FaultSwitches` with its own
 tables (class attributes ``SENSORS``, ``FLAGS``, ``VALUE_FAULTS``,
-``FAULT_IDS``, ``FAULT_TARGETS``, ``FORCED``, ``EXAMPLES``; see
+``FAULT_IDS``, ``FAULT_TARGETS``, ``FORCED``, ``SWITCHES``, ``EXAMPLES``; see
 sim_hw/kes_faults.py); the defaults are the A7V stand's, described above.
+
+Besides its tables (what :meth:`FaultSwitches.filter` works on: the Python
+reference path of an emulator), the object keeps its state as arrays for a
+compiled iteration (:mod:`sim_hw.emulator_tick`), rewritten under the lock on
+every switch: :attr:`FaultSwitches.sensor_state` (a column per sensor of
+``SENSORS``, rows :data:`FS_ROWS`: bias, freeze and the value frozen,
+latency), :attr:`FaultSwitches.switches` (the attributes named in
+``SWITCHES``: a share, 0/1 or a code) and the latency fault's samples
+(:attr:`FaultSwitches.history`, a ring per sensor that
+:meth:`FaultSwitches.grow_history` doubles when the compiled iteration finds
+one half full, so it keeps what the reference's unbounded queue keeps).  The
+compiled path keeps the frozen values and the latency samples in the arrays,
+the reference in ``freeze`` and ``_history``: one object serves one of the
+two paths.
 
 The object is shared between the emulator's receive thread (which switches
 faults) and its loop (which applies them); every method takes a lock.
@@ -48,10 +62,12 @@ import threading
 from collections import deque
 from typing import Iterable, Mapping
 
+import numpy as np
+
 from rig.errors import ConfigError
 
 __all__ = ["FaultSwitches", "parse_fault_spec", "FAULT_IDS", "FAULT_TARGETS",
-           "FORCED_OVERPRESSURE_FACTOR", "FORCED_OVERSPEED_FACTOR", "SENSORS"]
+           "FORCED_OVERPRESSURE_FACTOR", "FORCED_OVERSPEED_FACTOR", "SENSORS", "FS_ROWS", "HISTORY_START"]
 
 #: forced readings, as multiples of the stand config's limits
 FORCED_OVERPRESSURE_FACTOR = 1.2
@@ -72,6 +88,11 @@ _EXAMPLES = ("can_drop=0.1, freeze=hst/pressure, bias=hst/pressure:2e5, latency=
 _FLAGS = ("modbus_silence", "overpressure", "overspeed", "estop")
 _MODBUS_EXCEPTIONS = (1, 2, 3, 4, 5, 6, 8, 10, 11)
 _MAX_LATENCY_S = 5.0
+#: rows of :attr:`FaultSwitches.sensor_state` (0/1 flags and SI values, one column per sensor)
+FS_ROWS = ("bias_on", "bias", "freeze_on", "frozen_set", "frozen", "latency_on", "delay")
+(FS_BIAS_ON, FS_BIAS, FS_FREEZE_ON, FS_FROZEN_SET, FS_FROZEN, FS_LATENCY_ON, FS_DELAY) = range(len(FS_ROWS))
+#: samples per sensor the latency rings start with (doubled when one is half full)
+HISTORY_START = 1024
 
 
 def _bad(spec: str, why: str, examples: str = _EXAMPLES) -> ConfigError:
@@ -229,6 +250,9 @@ class FaultSwitches:
     FORCED: Mapping[str, tuple[str, str, float]] = {
         "overpressure": ("hst/pressure", "pressure_limit", FORCED_OVERPRESSURE_FACTOR),
         "overspeed": ("em/speed", "speed_limit", FORCED_OVERSPEED_FACTOR)}
+    #: the switches kept in :attr:`switches` for a compiled iteration (attributes of this object)
+    SWITCHES: tuple[str, ...] = ("can_drop", "modbus_silence", "modbus_exception", "overpressure", "overspeed",
+                                 "estop")
     #: the valid faults, for error messages
     EXAMPLES: str = _EXAMPLES
 
@@ -242,6 +266,15 @@ class FaultSwitches:
 
     def __init__(self, specs: Iterable[str] = (), *, seed: int | None = None) -> None:
         self._lock = threading.Lock()
+        #: held by a compiled iteration while it reads and writes the arrays
+        self.lock = self._lock
+        n = len(self.SENSORS)
+        self.sensor_state = np.zeros((len(FS_ROWS), n))
+        self.switches = np.zeros(len(self.SWITCHES))
+        #: latency samples: ``history[0, i]`` times [s], ``history[1, i]`` values of sensor ``i``, a ring;
+        #: ``history_pos[0, i]`` the oldest sample's slot, ``history_pos[1, i]`` the samples kept
+        self.history = np.zeros((2, n, HISTORY_START))
+        self.history_pos = np.zeros((2, n), dtype=np.int64)
         self._rng = random.Random(seed)
         self.version = 0
         self.can_drop = 0.0
@@ -269,8 +302,40 @@ class FaultSwitches:
             ValueError: Unknown kind, or a sensor fault without a known target.
         """
         with self._lock:
+            refreeze = kind == "freeze" and on and target not in self.freeze   # the reference: setdefault(None)
             self._set(kind, on, target, value)
+            self._sync_arrays(target if refreeze else None)
             self.version += 1
+
+    def _sync_arrays(self, refrozen: str | None) -> None:
+        """The arrays as the tables say now (``refrozen``: a sensor frozen anew takes its next value)."""
+        st = self.sensor_state
+        for i, name in enumerate(self.SENSORS):
+            st[FS_BIAS_ON, i] = 1.0 if name in self.bias else 0.0
+            st[FS_BIAS, i] = self.bias.get(name, 0.0)
+            frozen = name in self.freeze
+            st[FS_FREEZE_ON, i] = 1.0 if frozen else 0.0
+            if not frozen or name == refrozen:
+                st[FS_FROZEN_SET, i] = 0.0                                  # frozen at the next value seen
+            lat = name in self.latency
+            st[FS_LATENCY_ON, i] = 1.0 if lat else 0.0
+            st[FS_DELAY, i] = self.latency.get(name, 0.0)
+            if not lat:
+                self.history_pos[:, i] = 0                                   # the reference: _history.pop
+        for j, name in enumerate(self.SWITCHES):
+            self.switches[j] = float(getattr(self, name))
+
+    def grow_history(self) -> None:
+        """Double the latency rings (a compiled iteration asks when one is half full), samples kept in order."""
+        with self._lock:
+            old, pos = self.history, self.history_pos
+            cap = old.shape[2]
+            new = np.zeros((2, old.shape[1], 2 * cap))
+            for i in range(old.shape[1]):
+                first, count = int(pos[0, i]), int(pos[1, i])
+                new[:, i, :count] = old[:, i, (first + np.arange(count)) % cap]
+                pos[0, i] = 0
+            self.history = new
 
     def _set(self, kind: str, on: bool, target: str | None, value: float) -> None:
         if kind == "clear_all":

@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Callable, Iterable, Iterator, MutableMapping
+from typing import Callable, Iterable
 
 import numpy as np
 
@@ -67,35 +67,13 @@ from models.kes_stand_model import COLUMNS, COMMANDS, KesStandModel
 from models.kes_stand_params import KesStandConfig
 from sim_hw import kes_io, kes_tick
 from sim_hw.emulator_core import EmulatorCore
+from sim_hw.emulator_tick import FrameColumn
 from sim_hw.faults import FaultSwitches
 from sim_hw.kes_faults import KES_SENSORS, KesFaultSwitches
 
 __all__ = ["KesEmulator"]
 
 log = logging.getLogger("sim_hw.emulator")
-
-
-class _FrameColumn(MutableMapping):
-    """One column of the frame table by frame name: what EmulatorCore keeps in dicts (due times, counters)."""
-
-    def __init__(self, table: np.ndarray, col: int, names: tuple[str, ...]) -> None:
-        self._table, self._col = table, col
-        self._row = {name: i for i, name in enumerate(names)}
-
-    def __getitem__(self, name: str) -> int:
-        return int(self._table[self._row[name], self._col])
-
-    def __setitem__(self, name: str, value: int) -> None:
-        self._table[self._row[name], self._col] = value
-
-    def __delitem__(self, name: str) -> None:
-        raise TypeError("the frame table keeps a row per frame")
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._row)
-
-    def __len__(self) -> int:
-        return len(self._row)
 
 
 class KesEmulator(EmulatorCore):
@@ -176,8 +154,9 @@ class KesEmulator(EmulatorCore):
                 for name, period, _sigs in self._tx]
         self._frames = np.array(rows, dtype=np.int64).reshape(-1, len(kes_tick.FRAME_COLUMNS))
         names = tuple(name for name, _p, _s in self._tx)
-        self._tx_due = _FrameColumn(self._frames, kes_tick.FR_DUE, names)
-        self._tx_counter = _FrameColumn(self._frames, kes_tick.FR_COUNTER, names)
+        self._tx_due = FrameColumn(self._frames, kes_tick.FR_DUE, names)
+        self._tx_counter = FrameColumn(self._frames, kes_tick.FR_COUNTER, names)
+        self._tx_rows = np.zeros(len(names), dtype=np.int64)
         self._bind()
         scratch = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in self._args)
         kes_tick.emulator_tick(0, 0, self._state, 0, -1, 0.0, *scratch)   # loaded now (on copies), not in the loop
@@ -189,7 +168,7 @@ class KesEmulator(EmulatorCore):
         self._args = (m.dt, m.substeps, m.y, m.u, m.params, m.acc, self._out, self._row,
                       k.sens, k.sint, k.noise, k.mst, k.v, f.sensor_state, f.switches, f.history, f.history_pos,
                       k.safe_idx, k.safe_val, k.odst, self._tx_vec, self._frames, self._tx_ks, self._tx_counters,
-                      plan.frames, plan.sig_int, plan.sig_real, self._tx_buf, self._tx_codes)
+                      self._tx_rows, plan.frames, plan.sig_int, plan.sig_real, self._tx_buf, self._tx_codes)
 
     def _step(self, n: int, now: int) -> int:
         m = self.model

@@ -26,28 +26,17 @@ containment_open, 11 vacuum_loss, 12 bearing_overheat, 13 vibration_rise, 14
 brake_failure, 255 clear all (also the operator reset); FaultTarget 1
 kes/speed ... 10 brake/power; FaultValue SI.
 
-Besides the tables of :class:`sim_hw.faults.FaultSwitches` (what its
-:meth:`~sim_hw.faults.FaultSwitches.filter` works on: the Python reference
-path, :mod:`sim_hw.kes_reference`), the switches keep their state as arrays
-for the compiled tick (:mod:`sim_hw.kes_tick`), rewritten under the lock on
-every switch: :attr:`KesFaultSwitches.sensor_state` (one column per sensor of
-:data:`KES_SENSORS`, rows ``FS_*``: bias, freeze and the value frozen,
-latency), :attr:`KesFaultSwitches.switches` (``SW_*``: can_drop,
-modbus_silence, modbus_exception, overspeed, estop, containment_open) and the
-latency fault's samples (:attr:`KesFaultSwitches.history`, a ring per sensor
-that :meth:`KesFaultSwitches.grow_history` doubles when the compiled tick
-finds one half full, so it keeps what the reference's unbounded queue keeps).
-The compiled path keeps the frozen values and the latency samples in the
-arrays, the reference in ``freeze`` and ``_history``: one object serves one
-of the two paths.
+The switches keep their state as arrays for the compiled tick
+(:mod:`sim_hw.kes_tick`) as every :class:`sim_hw.faults.FaultSwitches` does
+(its module docstring): :attr:`~sim_hw.faults.FaultSwitches.sensor_state`
+(a column per sensor of :data:`KES_SENSORS`), ``switches`` (:data:`SW_NAMES`)
+and the latency rings.
 """
 from __future__ import annotations
 
-from typing import Iterable
-
-import numpy as np
-
-from sim_hw.faults import FORCED_OVERSPEED_FACTOR, FaultSwitches
+from sim_hw.faults import (  # noqa: F401  (the array layout, re-exported for sim_hw/kes_tick.py)
+    FORCED_OVERSPEED_FACTOR, FS_BIAS, FS_BIAS_ON, FS_DELAY, FS_FREEZE_ON, FS_FROZEN, FS_FROZEN_SET,
+    FS_LATENCY_ON, FS_ROWS, HISTORY_START, FaultSwitches)
 
 __all__ = ["KesFaultSwitches", "KES_SENSORS", "KES_FAULT_IDS", "KES_FAULT_TARGETS", "KES_MODEL_FAULTS",
            "FS_ROWS", "SW_NAMES", "HISTORY_START"]
@@ -66,15 +55,11 @@ KES_FAULT_IDS = {1: "can_drop", 2: "freeze", 3: "bias", 4: "latency", 5: "modbus
 KES_MODEL_FAULTS = {"vacuum_loss": "fault/vacuum_loss", "bearing_overheat": "fault/bearing_heat_de",
                     "vibration_rise": "fault/vibration_extra", "brake_failure": "fault/brake_failure"}
 
-#: rows of :attr:`KesFaultSwitches.sensor_state` (0/1 flags and SI values, one column per sensor)
-FS_ROWS = ("bias_on", "bias", "freeze_on", "frozen_set", "frozen", "latency_on", "delay")
-(FS_BIAS_ON, FS_BIAS, FS_FREEZE_ON, FS_FROZEN_SET, FS_FROZEN, FS_LATENCY_ON, FS_DELAY) = range(len(FS_ROWS))
 #: entries of :attr:`KesFaultSwitches.switches` (the attribute of the same name: share, 0/1 or code)
 SW_NAMES = ("can_drop", "modbus_silence", "modbus_exception", "overspeed", "estop", "containment_open")
 (SW_CAN_DROP, SW_MODBUS_SILENCE, SW_MODBUS_EXCEPTION, SW_OVERSPEED, SW_ESTOP, SW_CONTAINMENT_OPEN) = range(
     len(SW_NAMES))
-#: samples per sensor the latency rings start with (doubled when one is half full)
-HISTORY_START = 1024
+
 
 class KesFaultSwitches(FaultSwitches):
     """All fault switches of one KES emulator or stepped KES stand (thread-safe).
@@ -93,52 +78,10 @@ class KesFaultSwitches(FaultSwitches):
     FAULT_IDS = KES_FAULT_IDS
     FAULT_TARGETS = KES_FAULT_TARGETS
     FORCED = {"overspeed": ("kes/speed", "speed_limit", FORCED_OVERSPEED_FACTOR)}
+    SWITCHES = SW_NAMES
     EXAMPLES = ("vacuum_loss, bearing_overheat=500 (W), vibration_rise=0.005 (m/s), brake_failure=0.5 (share), "
                 "containment_open, estop, overspeed, can_drop=0.1, freeze=kes/speed, bias=kes/housing_pressure:50, "
                 "latency=kes/speed:0.02, modbus_silence, modbus_exception=4")
-
-    def __init__(self, specs: Iterable[str] = (), *, seed: int | None = None) -> None:
-        n = len(self.SENSORS)
-        self.sensor_state = np.zeros((len(FS_ROWS), n))
-        self.switches = np.zeros(len(SW_NAMES))
-        #: latency samples: ``history[0, i]`` times [s], ``history[1, i]`` values of sensor ``i``, a ring;
-        #: ``history_pos[0, i]`` the oldest sample's slot, ``history_pos[1, i]`` the samples kept
-        self.history = np.zeros((2, n, HISTORY_START))
-        self.history_pos = np.zeros((2, n), dtype=np.int64)
-        super().__init__(specs, seed=seed)
-        #: held by a compiled tick while it reads and writes the arrays
-        self.lock = self._lock
-
-    def _set(self, kind: str, on: bool, target: str | None, value: float) -> None:
-        refreeze = kind == "freeze" and on and target not in self.freeze     # the reference: setdefault(None)
-        super()._set(kind, on, target, value)
-        st = self.sensor_state
-        for i, name in enumerate(self.SENSORS):
-            st[FS_BIAS_ON, i] = 1.0 if name in self.bias else 0.0
-            st[FS_BIAS, i] = self.bias.get(name, 0.0)
-            frozen = name in self.freeze
-            st[FS_FREEZE_ON, i] = 1.0 if frozen else 0.0
-            if not frozen or (refreeze and name == target):
-                st[FS_FROZEN_SET, i] = 0.0                                  # frozen at the next value seen
-            lat = name in self.latency
-            st[FS_LATENCY_ON, i] = 1.0 if lat else 0.0
-            st[FS_DELAY, i] = self.latency.get(name, 0.0)
-            if not lat:
-                self.history_pos[:, i] = 0                                   # the reference: _history.pop
-        for j, name in enumerate(SW_NAMES):
-            self.switches[j] = float(getattr(self, name))
-
-    def grow_history(self) -> None:
-        """Double the latency rings (the compiled tick asks when one is half full), samples kept in order."""
-        with self._lock:
-            old, pos = self.history, self.history_pos
-            cap = old.shape[2]
-            new = np.zeros((2, old.shape[1], 2 * cap))
-            for i in range(old.shape[1]):
-                first, count = int(pos[0, i]), int(pos[1, i])
-                new[:, i, :count] = old[:, i, (first + np.arange(count)) % cap]
-                pos[0, i] = 0
-            self.history = new
 
     def model_inputs(self) -> dict[str, float]:
         """The model's fault inputs and containment input as the switches say now (SI)."""

@@ -60,9 +60,10 @@ from models.kes_stand_model import INPUTS
 from models.kes_stand_params import RPM, KesStandConfig, sensor_noise
 from sim_hw import kes_io
 from sim_hw.emulator_core import STATE
-from sim_hw.kes_faults import (FS_BIAS, FS_BIAS_ON, FS_DELAY, FS_FREEZE_ON, FS_FROZEN, FS_FROZEN_SET,
-                               FS_LATENCY_ON, KES_SENSORS, SW_CAN_DROP, SW_CONTAINMENT_OPEN, SW_ESTOP,
-                               SW_MODBUS_EXCEPTION, SW_MODBUS_SILENCE, SW_NAMES, KesFaultSwitches)
+from sim_hw.emulator_tick import (  # noqa: F401  (the frame table's layout, re-exported)
+    FR_COUNTER, FR_DUE, FR_K, FR_MODULUS, FR_PERIOD, FRAME_COLUMNS, due_frames, sensor_faults)
+from sim_hw.kes_faults import (KES_SENSORS, SW_CAN_DROP, SW_CONTAINMENT_OPEN, SW_ESTOP, SW_MODBUS_EXCEPTION,
+                               SW_MODBUS_SILENCE, SW_NAMES, KesFaultSwitches)
 
 __all__ = ["emulator_tick", "stepped_tick", "TickTables", "STATUS", "MODBUS", "FRAME_COLUMNS", "LOW",
            "DROPPED_SHIFT", "ERRORS_SHIFT", "R_NOISE", "R_HISTORY", "R_SATURATED", "R_TRIP", "R_DROP"]
@@ -84,9 +85,6 @@ IO_P_ATM, IO_I_IDLE, IO_CURRENT_DEN, IO_HB_TIMEOUT = range(len(IO_NAMES))
 STATUS = ("stand/state",) + tuple("stand/fault_" + name for name in kes_io.FLAGS)
 #: the measured Modbus registers (kes_io.modbus_values), after STATUS in ``odst``
 MODBUS = ("drive/current", "drive/fault_code", "vacuum/pump_on", "io/estop", "kes/containment_closed")
-#: the emulator's frame table: cycle time [ns], next due [ns], rolling counter, its modulus, plan index
-FRAME_COLUMNS = ("period_ns", "due_ns", "counter", "modulus", "plan_k")
-FR_PERIOD, FR_DUE, FR_COUNTER, FR_MODULUS, FR_K = range(len(FRAME_COLUMNS))
 #: the result: the low byte (records packed; with R_DROP the frames due; the stepped stand: its flags),
 #: frames lost to can_drop >= 1 and frames that did not pack above it, then what the caller has to do
 LOW = 0xFF
@@ -109,28 +107,6 @@ _POWER = kern.COL["drive/power"]
 
 # ---- the sensor path ------------------------------------------------------------------------
 @njit(cache=True, inline="always", error_model="numpy")
-def _delayed(i, t, x, delay, hist, hpos, mst):
-    """The latency fault: ``x`` at ``t`` into sensor ``i``'s ring, out the value of ``delay`` ago
-    (FaultSwitches.filter: the oldest sample kept once the next is at most ``delay`` + 1 ns old)."""
-    cap = hist.shape[2]
-    h, c = hpos[0, i], hpos[1, i]
-    if c == cap:                        # (never: the caller grows a ring that is half full)
-        h = (h + 1) % cap
-        c -= 1
-    j = (h + c) % cap
-    hist[0, i, j] = t
-    hist[1, i, j] = x
-    c += 1
-    while c > 1 and hist[0, i, (h + 1) % cap] <= t - delay + 1e-9:
-        h = (h + 1) % cap
-        c -= 1
-    hpos[0, i], hpos[1, i] = h, c
-    if 2 * c > cap:
-        mst[I_GROW] = 1
-    return hist[1, i, h]
-
-
-@njit(cache=True, inline="always", error_model="numpy")
 def measure_into(row, t, sens, sint, noise, mst, fz, sw, hist, hpos, v):
     """The reported values of model row ``row`` at time ``t`` [s] into ``v`` (module docstring).
 
@@ -146,19 +122,7 @@ def measure_into(row, t, sens, sint, noise, mst, fz, sw, hist, hpos, v):
         if res > 0.0:
             g = sens[M_GRID0, i]
             x = g + np.rint((x - g) / res) * res
-        if fz[FS_LATENCY_ON, i] != 0.0:
-            x = _delayed(i, t, x, fz[FS_DELAY, i], hist, hpos, mst)
-        if fz[FS_FREEZE_ON, i] != 0.0:
-            if fz[FS_FROZEN_SET, i] == 0.0:
-                fz[FS_FROZEN, i] = x
-                fz[FS_FROZEN_SET, i] = 1.0
-            else:
-                x = fz[FS_FROZEN, i]
-        if fz[FS_BIAS_ON, i] != 0.0:
-            x += fz[FS_BIAS, i]
-        f = sint[L_FORCED, i]
-        if f >= 0 and sw[f] != 0.0:
-            x = sens[M_FORCED, i]
+        x = sensor_faults(i, t, x, fz, sw, sint[L_FORCED, i], sens[M_FORCED, i], hist, hpos, mst, I_GROW)
         lo, hi = sens[M_LO, i], sens[M_HI, i]
         if not (x >= lo and x <= hi):                 # also NaN
             bad += 1
@@ -227,30 +191,11 @@ def _model(n, tick0, dt, substeps, y, u, p, acc, out, row):
             row[j] = out[n - 1, j]
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def _due_frames(frames, now, ks, counters):
-    """The frames due at ``now`` [ns]: their plan indices and counters into ``ks``/``counters``; how many."""
-    nf = 0
-    for f in range(frames.shape[0]):
-        due = frames[f, FR_DUE]
-        if now < due:
-            continue
-        period = frames[f, FR_PERIOD]
-        nxt = due + period
-        frames[f, FR_DUE] = nxt if nxt > now else now + period        # no burst after a stall
-        c = frames[f, FR_COUNTER]
-        frames[f, FR_COUNTER] = (c + 1) % frames[f, FR_MODULUS]
-        ks[nf] = frames[f, FR_K]
-        counters[nf] = c
-        nf += 1
-    return nf
-
-
 # ---- the two ticks ----------------------------------------------------------------------------
 @njit(cache=True, error_model="numpy")
 def emulator_tick(n, tick0, state, flags, now, stamp, dt, substeps, y, u, p, acc, out, row,
                   sens, sint, noise, mst, v, fz, sw, hist, hpos, safe_idx, safe_val, odst, vec,
-                  frames, ks, counters, plan_frames, plan_int, plan_real, buf, codes):
+                  frames, ks, counters, rows, plan_frames, plan_int, plan_real, buf, codes):
     """The KES emulator's iteration: ``n`` model ticks, the reported values, the due frames packed.
 
     The arguments after ``stamp`` are the same arrays every call (the caller keeps them in a tuple).
@@ -264,8 +209,8 @@ def emulator_tick(n, tick0, state, flags, now, stamp, dt, substeps, y, u, p, acc
         sens, sint, noise, mst, v, fz, sw, hist, hpos: The sensor path (:func:`measure_into`).
         safe_idx, safe_val: The safe state's input indices and values.
         odst, vec: The STAND frames' values (``CanSide._tx_vec``): sensors at ``sint[L_DEST]``, status at ``odst``.
-        frames, ks, counters: The frame table (due times and counters advance); the due frames' plan
-            indices and counters.
+        frames, ks, counters, rows: The frame table (:mod:`sim_hw.emulator_tick`; due times and counters
+            advance); the due frames' plan indices, counters and table rows.
         plan_frames, plan_int, plan_real, buf, codes: :func:`drivers.can_records.pack_records`'s tables,
             the records' buffer and a pack code per due frame.
 
@@ -285,7 +230,7 @@ def emulator_tick(n, tick0, state, flags, now, stamp, dt, substeps, y, u, p, acc
         vec[sint[L_DEST, i]] = v[i]
     status_fill(state, flags, odst, vec)
     code |= _buffers(mst, noise)
-    nf = _due_frames(frames, now, ks, counters)
+    nf = due_frames(frames, now, ks, counters, rows)
     drop = sw[SW_CAN_DROP]
     if nf == 0:
         return code
