@@ -90,22 +90,37 @@ The stand-independent part (lifecycle, loop, catch-up, commands, watchdog,
 orphan handling, Modbus pushes) is :class:`sim_hw.emulator_core.EmulatorCore`,
 shared with the KES stand's emulator (sim_hw/kes_emulator.py); this module
 holds what is the A7V/ZM44 + KES stand's.
+
+**One compiled call per iteration**: the model's ticks, the sensor faults, the
+overpressure / overspeed checks, the frames' values, their schedule and
+packing are :func:`sim_hw.a7v_tick.emulator_tick`; Python sends the datagram,
+pushes the Modbus registers at their poll periods and does what is rare (a
+trip's bookkeeping, the draws of a can_drop share, a latency ring grown).
+The Python definition, the same frames bit for bit, is
+:class:`sim_hw.a7v_reference.EmulatorReference`.
 """
 from __future__ import annotations
 
 import logging
+import time
 from typing import Callable, Iterable
 
+import numpy as np
+
 from drivers.can_codec import CanCodec
+from drivers.can_plan import PACK_OK
+from drivers.can_records import RECORD_SIZE, pack_records
 from drivers.modbus_map import RegisterMap
 from models.stand_model import COL, COLUMNS, COMMANDS, StandModel
 from models.stand_params import StandConfig
 from rig.units import to_si
+from sim_hw import a7v_tick
 from sim_hw.emulator_core import (  # noqa: F401  (re-exported: tests and the launcher use them from here)
     HB_GRACE_S, ORPHAN_LINGER_S, PARENT_ENV, PARENT_POLL_S, STALL_NS, STATE, EmulatorCore, _watched_parent,
     heartbeat_timeout_s,
 )
-from sim_hw.faults import SENSORS, FaultSwitches
+from sim_hw.emulator_tick import FR_COUNTER, FR_DUE, FrameColumn
+from sim_hw.faults import FaultSwitches
 
 __all__ = ["Emulator", "STATE", "I_RATED_A", "I_MAG_A", "WINDING_RISE_K"]
 
@@ -114,8 +129,8 @@ log = logging.getLogger(__name__)
 I_RATED_A = 6.5          # assumed rated current of the 3 kW EM [A]
 I_MAG_A = 2.5            # assumed magnetising (no-load) current [A]
 WINDING_RISE_K = 15.0    # assumed winding temperature above the oil [K]
-_TRIPS = ("overpressure", "overspeed", "estop", "heartbeat_lost")
-_FLAGS = _TRIPS + ("sensor",)
+_TRIPS = a7v_tick.TRIPS
+_FLAGS = a7v_tick.FLAGS
 
 
 class Emulator(EmulatorCore):
@@ -153,6 +168,12 @@ class Emulator(EmulatorCore):
         self.relief_max = to_si(stand_cfg.relief_valve.setpoint_max_bar, "bar", "Pa")
         super().__init__(stand_cfg, codec, register_map, can_channel, modbus_port, faults,
                          can_interface=can_interface, dt=dt, catchup_cap_s=catchup_cap_s, out=out)
+        names = tuple(sig for _name, _p, sigs in self._tx for sig, _lo, _hi in sigs)   # CanSide._tx_names
+        other = sorted(set(names) - set(self.faults.SENSORS) - set(a7v_tick.STATUS))
+        if other:
+            raise ValueError(f"STAND frames carry {', '.join(other)}: neither a sensor nor STAND_Status")
+        self._k = a7v_tick.TickTables({name: i for i, name in enumerate(names)}, COL, self.pressure_limit,
+                                      self.em_speed_limit, self.kes1_speed_limit, type(self.faults))
 
     # ------------------------------------------------------------------ the model
     def _make_model(self) -> StandModel:
@@ -160,12 +181,6 @@ class Emulator(EmulatorCore):
 
     def _row_width(self) -> int:
         return len(COLUMNS)
-
-    def _advance(self, n: int) -> int:
-        k, _ = self.model.advance(n, self._out)
-        if k > 0:
-            self._row = self._out[k - 1]
-        return k
 
     def _set_model(self, name: str, value: float) -> None:
         self.model.set_command(name, value)
@@ -189,17 +204,92 @@ class Emulator(EmulatorCore):
         if "em/enable" in self.map.signals and self.server.running:
             self.server.set_measurement("em/enable", 0.0)   # the coil reads back what is applied
 
-    def _measurements(self) -> dict[str, float]:
-        row = self._row
-        values = {name: float(row[COL[name]]) for name in SENSORS}
-        self.faults.filter(self.model.t, values, pressure_limit=self.pressure_limit,
-                           speed_limit=self.em_speed_limit)
-        if values["hst/pressure"] > self.pressure_limit:
-            self._trip("overpressure")
-        if values["em/speed"] > self.em_speed_limit or values["kes1/speed"] > self.kes1_speed_limit:
-            self._trip("overspeed")
-        return values
+    # ------------------------------------------------------------------ the compiled iteration
+    def _tx_setup(self) -> None:
+        super()._tx_setup()
+        rows = [(period, self._tx_due[name], self._tx_counter[name], self._tx_modulus[name], self._tx_k[name],
+                 *self._tx_slice[name]) for name, period, _sigs in self._tx]
+        self._frames = np.array(rows, dtype=np.int64).reshape(-1, len(a7v_tick.A7V_FRAME_COLUMNS))
+        names = tuple(name for name, _p, _s in self._tx)
+        self._tx_due = FrameColumn(self._frames, FR_DUE, names)
+        self._tx_counter = FrameColumn(self._frames, FR_COUNTER, names)
+        self._tx_rows = np.zeros(len(names), dtype=np.int64)
+        self._tx_rowbad = np.zeros(len(names), dtype=np.int64)
+        self._bind()
+        scratch = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in self._args)
+        a7v_tick.emulator_tick(0, 0, self._state, 0, -1, 0.0, *scratch)   # loaded now (on copies), not in the loop
 
+    def _bind(self) -> None:
+        """The arrays of every :func:`~sim_hw.a7v_tick.emulator_tick` call (again when one is replaced; the
+        kernel fills ``self._row`` in place)."""
+        m, f, k, plan = self.model, self.faults, self._k, self._tx_plan
+        self._args = (m.dt, m.substeps, m.jac_every, m.y, m.ws, m.u, m._du, m._ramp_left, m.params, m.acc, m.work,
+                      m._scratch, self._out, self._row, k.ei, k.ef, k.sens, k.sint, k.mst, f.sensor_state,
+                      f.switches, f.history, f.history_pos, k.odst, self._tx_vec, self._tx_lo, self._tx_hi,
+                      self._tx_rowbad, self._frames, self._tx_ks, self._tx_counters, self._tx_rows,
+                      plan.frames, plan.sig_int, plan.sig_real, self._tx_buf, self._tx_codes)
+
+    def _step(self, n: int, now: int) -> int:
+        m = self.model
+        stamp = time.time()
+        with self.faults.lock:
+            code = a7v_tick.emulator_tick(n, m.tick_index, self._state, a7v_tick.flag_bits(self._flags), now,
+                                          stamp, *self._args)
+        m.tick_index += n
+        if code > a7v_tick.LOW:
+            code = self._rare(code, stamp)
+        if code:
+            self._send_records(code * RECORD_SIZE)
+        self._push_modbus(now=now)
+        return n
+
+    def _rare(self, code: int, stamp: float) -> int:
+        """What the compiled iteration leaves to Python (its ``R_*`` bits and fields); returns the records
+        to send."""
+        t = a7v_tick
+        if code & t.R_HISTORY:
+            self.faults.grow_history()
+            self._k.mst[t.I_GROW] = 0
+            self._bind()                        # (a grown latency ring is a new array)
+        new = (code >> t.TRIP_SHIFT) & t.TRIP_BITS
+        for cause in self.TRIPS:                # in the reference's order: overpressure, then overspeed
+            if new & t.FLAG_BIT[cause]:
+                self._trip(cause)
+        low = t.LOW
+        dropped, errors = (code >> t.DROPPED_SHIFT) & low, (code >> t.ERRORS_SHIFT) & low
+        if dropped:
+            self._n["can_tx_dropped_fault"] += dropped
+        if errors:
+            self._n["can_tx_errors"] += errors
+        sat = (code >> t.SAT_SHIFT) & low
+        records = code & low
+        if code & t.R_DROP:
+            records, sat = self._drop_and_pack(records, stamp)
+        if sat:
+            self._n["sensor_saturated"] += sat
+            self._flags["sensor"] = True
+        return records
+
+    def _drop_and_pack(self, n: int, stamp: float) -> tuple[int, int]:
+        """0 < can_drop < 1: a draw per due frame (FaultSwitches.drop_frame), the rest packed; returns the
+        records packed and the values saturated in them."""
+        ks, counters, rows, keep, sat = self._tx_ks, self._tx_counters, self._tx_rows, 0, 0
+        for i in range(n):
+            if self.faults.drop_frame():
+                self._n["can_tx_dropped_fault"] += 1
+                continue
+            ks[keep], counters[keep] = ks[i], counters[i]
+            sat += int(self._tx_rowbad[rows[i]])
+            keep += 1
+        plan = self._tx_plan
+        size = pack_records(plan.frames, plan.sig_int, plan.sig_real, ks[:keep], self._tx_vec, counters[:keep],
+                            stamp, self._tx_buf, self._tx_codes[:keep])
+        bad = int((self._tx_codes[:keep] != PACK_OK).sum())
+        if bad:
+            self._n["can_tx_errors"] += bad
+        return size // RECORD_SIZE, sat
+
+    # ------------------------------------------------------------------ reporting
     def _status_values(self) -> dict[str, float]:
         f = self._flags
         return {"stand/state": float(self._state),

@@ -21,7 +21,8 @@ values bit for bit, ``tests/unit/sim_hw/test_kes_tick.py``;
   (the frame schedule in dicts, a draw per due frame for can_drop).
 
 :func:`start_offline` starts an emulator without a bus or a Modbus server
-(:class:`RecordingBus` keeps the datagrams), for the tests and the benchmark.
+(:class:`RecordingBus` keeps the datagrams), for the tests and the benchmark
+(sim_hw/emulator_offline.py, re-exported here).
 Nothing here runs in a rig.
 """
 from __future__ import annotations
@@ -36,6 +37,7 @@ from models.kes_stand_params import RPM, KesStandConfig, sensor_noise
 from sim_hw import kes_io
 from sim_hw.emulator_can import CanSide
 from sim_hw.emulator_core import STATE, EmulatorCore
+from sim_hw.emulator_offline import RecordingBus, start_offline  # noqa: F401  (re-exported: tests use them here)
 from sim_hw.kes_emulator import KesEmulator
 from sim_hw.kes_faults import KES_SENSORS, KesFaultSwitches
 from sim_hw.kes_stepped_stand import TRUE, KesSteppedStand
@@ -190,31 +192,3 @@ class KesEmulatorReference(KesEmulator):
         if self.meas.overspeed(values):
             self._trip("overspeed")
         return values
-
-
-class RecordingBus:
-    """A stand-in for the ``rig_unix`` bus of an emulator: keeps every datagram of records it is sent."""
-
-    def __init__(self) -> None:
-        self.datagrams: list[bytes] = []
-
-    def send_records(self, records) -> None:
-        self.datagrams.append(bytes(records))
-
-
-def start_offline(emu: KesEmulator, t0_ns: int = 0) -> RecordingBus:
-    """What :meth:`~sim_hw.emulator_core.EmulatorCore.start` and the start of ``run`` do, without a bus,
-    a Modbus server or a wall clock: iterate with ``_apply_commands``, ``_supervise(now)`` and
-    ``_step(n, now)`` (times in ns from ``t0_ns``).  Returns the bus."""
-    emu.model.warm_up()
-    emu._row = emu.model.initial_row()
-    emu.bus = RecordingBus()
-    emu._push_modbus(force=True, now=t0_ns)
-    emu._apply_fault_switches()
-    emu._tx_setup()
-    for name in emu._tx_due:
-        emu._tx_due[name] = t0_ns
-    for period in emu._mb_due:
-        emu._mb_due[period] = t0_ns
-    emu._state = STATE["Standby"]
-    return emu.bus
