@@ -204,6 +204,8 @@ class TickTables:
     def __init__(self, dest: Mapping[str, int], cols: Mapping[str, int], pressure_limit: float,
                  em_speed_limit: float, kes1_speed_limit: float,
                  faults: type[FaultSwitches] = FaultSwitches) -> None:
+        if faults.SWITCHES.index("can_drop") != SW_CAN_DROP:
+            raise ValueError(f"{faults.__name__}.SWITCHES must keep can_drop at index {SW_CAN_DROP}")
         names = faults.SENSORS
         trip = {"hst/pressure": (pressure_limit, FLAG_BIT["overpressure"]),
                 "em/speed": (em_speed_limit, FLAG_BIT["overspeed"]),
