@@ -9,7 +9,7 @@ Usage (from the repository root, the venv made)::
 It starts the command, finds its child process running ``rig.cli emulate``, waits ``--settle`` seconds,
 then reads utime + stime of the process (/proc/PID/stat) and of each of its threads
 (/proc/PID/task/TID/stat) at the start and the end of a ``--window`` of wall time, and prints the
-share of one core each used (ticks / CLK_TCK / seconds).  The main thread is the one whose TID is the
+share of one core each used (ticks / CLK_TCK / seconds; per thread also user and system apart).  The main thread is the one whose TID is the
 PID.  Nothing is asserted; the command is left to finish (or ended by its PID at the end).
 """
 from __future__ import annotations
@@ -24,16 +24,17 @@ import time
 TCK = os.sysconf("SC_CLK_TCK")
 
 
-def _ticks(path: str) -> tuple[str, int]:
+def _ticks(path: str) -> tuple[str, int, int]:
     with open(path) as f:
         text = f.read()
     comm = text[text.index("(") + 1:text.rindex(")")]
     fields = text[text.rindex(")") + 2:].split()
-    return comm, int(fields[11]) + int(fields[12])        # utime, stime (fields 14, 15 of stat(5))
+    return comm, int(fields[11]), int(fields[12])         # utime, stime (fields 14, 15 of stat(5))
 
 
-def _snapshot(pid: int) -> tuple[int, dict[int, tuple[str, int]]]:
-    _comm, total = _ticks(f"/proc/{pid}/stat")
+def _snapshot(pid: int) -> tuple[int, dict[int, tuple[str, int, int]]]:
+    _comm, user, system = _ticks(f"/proc/{pid}/stat")
+    total = user + system
     threads = {}
     for tid in os.listdir(f"/proc/{pid}/task"):
         try:
@@ -63,7 +64,7 @@ def _find_emulator(root: int, timeout_s: float) -> int:
             try:
                 with open(f"/proc/{p}/cmdline", "rb") as f:
                     cmd = f.read().split(b"\0")
-                if b"emulate" in cmd and p != root:
+                if b"emulate" in cmd:
                     return p
                 todo += _children(p)
             except OSError:
@@ -88,10 +89,11 @@ def main() -> int:
         t1, (a1, th1) = time.monotonic(), _snapshot(pid)
         wall = t1 - t0
         rows = []
-        for tid, (comm, ticks) in th1.items():
+        for tid, (comm, user, system) in th1.items():
             if tid in th0:
-                rows.append({"tid": tid, "main": tid == pid, "comm": comm,
-                             "core": (ticks - th0[tid][1]) / TCK / wall})
+                du, ds = user - th0[tid][1], system - th0[tid][2]
+                rows.append({"tid": tid, "main": tid == pid, "comm": comm, "core": (du + ds) / TCK / wall,
+                             "user": du / TCK / wall, "system": ds / TCK / wall})
         rows.sort(key=lambda r: -r["core"])
         result = {"emulator_pid": pid, "window_s": round(wall, 2), "process_core": (a1 - a0) / TCK / wall,
                   "threads": rows}

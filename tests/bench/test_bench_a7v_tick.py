@@ -15,13 +15,18 @@ Figures are printed and written to ``out/bench/a7v_tick.json``.  Timing is
 reported, never asserted (this machine class stalls for up to 200 ms); the
 test asserts only that the two paths end in the same state.
 
-The emulator process's CPU under a real ``rig run`` (main thread and Modbus
+The loop itself is timed too: each path's ``run`` for ``LOOP_S`` of wall time
+on a ``rig_unix`` channel of its own (1 kHz, no controller: no frames in, no
+Modbus client), the main thread's CPU from ``getrusage(RUSAGE_THREAD)``.  The
+emulator process's CPU under a real ``rig run`` (main thread and Modbus
 thread) is measured by ``tests/bench/emulator_cpu.py`` (its docstring has the
 command).
 """
 from __future__ import annotations
 
 import json
+import os
+import resource
 import statistics
 import time
 from pathlib import Path
@@ -47,6 +52,7 @@ SENSOR_FAULTS = (("latency", "em/speed", 0.02), ("freeze", "oil/temperature", 1.
                  ("bias", "hst/pressure", 2.0 * BAR))
 TICKS = 10000          # per timed run (10 s of stand time)
 RUNS = 5               # the median of these
+LOOP_S = 8.0           # wall time of each loop run [s]
 
 
 class _NullBus:
@@ -115,6 +121,30 @@ def test_bench_a7v_emulator_tick_compiled_vs_reference(stand, faulted):
     print(f"\nA7V emulator, one 1 ms iteration ({'latency, freeze, bias on' if faulted else 'healthy'}): "
           f"compiled {t_a * 1e6:.2f} us, Python reference {t_b * 1e6:.1f} us -> {t_b / t_a:.1f}x "
           f"(the model's tick alone through StandModel.advance: {t_m * 1e6:.2f} us)")
+
+
+def test_bench_a7v_emulator_loop_cpu_compiled_vs_reference(stand):
+    cfg, codec, rmap = stand
+    cores = {}
+    for cls in (Emulator, EmulatorReference):
+        e = cls(cfg, codec, rmap, can_channel=f"bench_a7v_{os.getpid()}_{cls.__name__}", modbus_port=0,
+                out=lambda line: None)
+        e.start()
+        try:
+            r0, t0 = resource.getrusage(resource.RUSAGE_THREAD), time.perf_counter()
+            e.run(LOOP_S)
+            r1, t1 = resource.getrusage(resource.RUSAGE_THREAD), time.perf_counter()
+        finally:
+            counters = e.close()
+        wall = t1 - t0
+        cores[cls.__name__] = {"user": (r1.ru_utime - r0.ru_utime) / wall, "system": (r1.ru_stime - r0.ru_stime) / wall,
+                               "iterations": counters["iterations"]}
+        assert counters["iterations"] > 0.5 * LOOP_S * 1000
+    RESULTS["loop_main_thread_core"] = cores
+    a, b = cores["Emulator"], cores["EmulatorReference"]
+    print(f"\nA7V emulator loop at 1 kHz, no controller, main thread: compiled {a['user'] + a['system']:.3f} core "
+          f"(user {a['user']:.3f}, system {a['system']:.3f}), Python reference {b['user'] + b['system']:.3f} core "
+          f"(user {b['user']:.3f}, system {b['system']:.3f})")
 
 
 @pytest.fixture(scope="module", autouse=True)
