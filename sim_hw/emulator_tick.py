@@ -1,7 +1,7 @@
 """The stand-independent pieces of an emulator's compiled iteration: sensor faults, frame schedule, frame table.
 
-A stand's compiled iteration (sim_hw/kes_tick.py, sim_hw/a7v_tick.py) is one
-numba call per loop iteration; what every stand's does alike is here:
+A stand's compiled iteration (its ``*_tick`` module in sim_hw) is one numba
+call per loop iteration; what every stand's does alike is here:
 
 * :func:`sensor_faults`: the sensor faults of
   :meth:`sim_hw.faults.FaultSwitches.filter` on one value, in its order --
