@@ -131,7 +131,8 @@ FAULTS = {
 
 def test_normal_run_equal_bit_for_bit(stand):
     a, b = _run(_pair(stand, seed=3), 2500)
-    assert a._n["can_tx"] > 2000 * 3 and a._n["modbus_pushes"] > 100
+    fastest = min(s.poll_period_s for s in stand[2].signals.values())      # the map's fastest poll [s]
+    assert a._n["can_tx"] > 2000 * 3 and a._n["modbus_pushes"] >= 0.9 * 2.5 / fastest
     assert not a._tripped() and a.model.state()["em/speed"] > 100.0
 
 
