@@ -23,6 +23,7 @@ receive is :meth:`InlineIO.error`, which WireStand treats as a trip.
 from __future__ import annotations
 
 import logging
+import os
 import time
 
 import can
@@ -30,10 +31,10 @@ import numpy as np
 from numba import njit
 
 from drivers.can_codec import CanCodec
-from drivers.can_records import D_BAD, D_READ, D_RECORDS, RecordIntake
+from drivers.can_records import D_BAD, D_ERRNO, D_MARKED, D_READ, D_RECORDS, RecordIntake, drain_intake
 from drivers.modbus_map import RegisterMap
 from drivers.posix_calls import AVAILABLE as POSIX_CALLS
-from drivers.wire_io import INTAKE_COUNTERS, FrameIntake, ThreadIO
+from drivers.wire_io import INTAKE_COUNTERS, FrameIntake, ThreadIO, _take_guarded
 
 __all__ = ["InlineIO", "MB_REFRESH_S"]
 
@@ -58,6 +59,38 @@ def _ages(now, stamps, pos, values_src, values, ages):
         ages[k] = now - stamps[pos[k]]
 
 
+@njit(cache=True, error_model="numpy", _nrt=False)
+def read_tick(fd, report, frames, sig_int, sig_real, lookup, accept, buf, now, rx_v, rx_t, last, counts, refused,
+              status, detail, mb_due, seq, tab_v, tab_t, mb_src, lo, hi, good_v, good_t, seen_t, mb_v, mb_t,
+              fresh_bad, can_pos, mb_pos, mb_idx, values, ages):
+    """A tick's whole read in one call: drain socket ``fd`` into the CAN table (``rx_v``/``rx_t``,
+    :func:`drivers.can_records.drain_intake`), take the poller's Modbus table when ``mb_due``
+    (:meth:`drivers.wire_io.RangeGuard.take_table`'s kernel), then the tick's table: ``values[can_pos[k]]``
+    and its age from CAN signal ``k``, ``values[mb_idx[k]]`` from Modbus signal ``mb_pos[k]`` (ages
+    ``now - stamp`` [s]).  Returns ``(records taken, Modbus result, largest finite age [s])``; the
+    Modbus result is -2 when not due, -1 while the poller was writing (not taken), else the new bad
+    samples (marked in ``fresh_bad``)."""
+    taken = drain_intake(fd, 64, report, frames, sig_int, sig_real, lookup, accept, buf, now, rx_v, rx_t, last,
+                         counts, refused, status, detail)
+    mb = -2
+    if mb_due:
+        mb = _take_guarded(seq, tab_v, tab_t, mb_src, lo, hi, good_v, good_t, seen_t, mb_v, mb_t, fresh_bad)
+    worst = 0.0
+    for k in range(can_pos.shape[0]):
+        age = now - rx_t[k]
+        values[can_pos[k]] = rx_v[k]
+        ages[can_pos[k]] = age
+        if age > worst and age < np.inf:
+            worst = age
+    for k in range(mb_idx.shape[0]):
+        age = now - mb_t[mb_pos[k]]
+        values[mb_idx[k]] = mb_v[mb_pos[k]]
+        ages[mb_idx[k]] = age
+        if age > worst and age < np.inf:
+            worst = age
+    return taken, mb, worst
+
+
 class InlineIO(ThreadIO):
     """Frames drained in the caller's thread at every :meth:`snapshot`; Modbus as :class:`ThreadIO`.
 
@@ -79,6 +112,9 @@ class InlineIO(ThreadIO):
         self._mb_stamp = np.full(len(self._mb_names), -np.inf)
         self._mb_src = np.array([self.poller.table_names.index(n) for n in self._mb_names], dtype=np.int64)
         self.guard.take_table(*self.poller.table(), self._mb_src[:0], self._mb_v[:0], self._mb_stamp[:0])  # load it
+        self._fresh_bad = np.zeros(len(self._mb_names), dtype=np.uint8)
+        if self._rx_fd >= 0:                                  # load the tick's kernel now, not in a tick
+            self.read_table((), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
         copy_pair(self._values, self._stamps, self._values.copy(), self._stamps.copy())   # load it now
         _ages(0.0, self._mb_stamp, np.zeros(0, dtype=np.int64), self._mb_v, np.zeros(0), np.zeros(0))
 
@@ -130,6 +166,51 @@ class InlineIO(ThreadIO):
             pos = np.array([self._mb_pos[n] for n in names], dtype=np.int64)
             self._mb_pos_cache[names] = pos
         _ages(now, self._mb_stamp, pos, self._mb_v, values, ages)
+
+    def read_table(self, names: tuple[str, ...], can_pos: np.ndarray, mb_idx: np.ndarray, values: np.ndarray,
+                   ages: np.ndarray) -> float:
+        """The tick's read in one kernel call (:func:`read_tick`): what has arrived on CAN into
+        ``values[can_pos]`` (the intake's signal order), the Modbus signals ``names`` into
+        ``values[mb_idx]``, their ages [s] into ``ages``.  Returns the largest finite age [s].
+        Only with the compiled socket calls (``self.compiled``); a failed receive is :meth:`error`."""
+        now = time.monotonic()
+        pos = self._mb_pos_cache.get(names)
+        if pos is None:
+            pos = np.array([self._mb_pos[n] for n in names], dtype=np.int64)
+            self._mb_pos_cache[names] = pos
+        r, g, p = self.records, self.guard, self.records.plan
+        seq, tv, tt = self.poller.table()
+        taken, mb, worst = read_tick(
+            self._rx_fd if self._error is None else -1, r.report, p.frames, p.sig_int, p.sig_real, p.lookup,
+            r.accept, r.buf, now, self._values, self._stamps, r.last, self._counts, r.refused, r.status, r.detail,
+            now >= self._mb_next, seq, tv, tt, self._mb_src, g.lo, g.hi, g._good_v, g._good_t, g._seen_t,
+            self._mb_v, self._mb_stamp, self._fresh_bad, can_pos, pos, mb_idx, values, ages)
+        rep = r.report
+        if rep[D_READ]:
+            self.bus.count_drained(int(rep[D_RECORDS]), int(rep[D_BAD]))
+            if rep[D_ERRNO] or rep[D_MARKED]:
+                self._settle_drain(now)
+        if mb >= 0:
+            self._mb_next = now + MB_REFRESH_S  # (not taken while the poller writes it: the next tick)
+            if mb > 0:
+                g.report_fresh_bad(self._fresh_bad, tv, self._mb_src)
+        return worst
+
+    def _settle_drain(self, now: float) -> None:
+        """After :func:`read_tick`: a failed receive becomes :meth:`error`; marked records are explained."""
+        rep = self.records.report
+        if rep[D_ERRNO]:
+            exc = OSError(int(rep[D_ERRNO]), os.strerror(int(rep[D_ERRNO])))
+            self._error = f"CAN receive failed: {exc}"
+            log.error("CAN receive failed: %s", exc)
+            return
+        for r in np.flatnonzero(self.records.status[:rep[D_RECORDS]] >= 0):
+            self.records._explain(int(r), now)
+
+    @property
+    def compiled(self) -> bool:
+        """Whether :meth:`read_table` can run (the socket is drained by the compiled calls)."""
+        return self._rx_fd >= 0
 
     def counts(self) -> dict[str, int]:
         self.drain()

@@ -222,13 +222,18 @@ class RangeGuard:
         n = _take_guarded(seq, src_v, src_t, src_idx, self.lo, self.hi, self._good_v, self._good_t, self._seen_t,
                           values, stamps, self._fresh_bad)
         if n > 0:
-            for i in np.flatnonzero(self._fresh_bad):
-                self.count += 1
-                name = self.names[i]
-                self.warn.warn("out_of_range", name,
-                               f"{self.what} {name} = {src_v[src_idx[i]]:.6g} is outside "
-                               f"[{self.lo[i]:.6g}, {self.hi[i]:.6g}]: not taken, its age grows")
+            self.report_fresh_bad(self._fresh_bad, src_v, src_idx)
         return n >= 0
+
+    def report_fresh_bad(self, fresh_bad: np.ndarray, src_v: np.ndarray, src_idx: np.ndarray) -> None:
+        """Count and report the new bad samples a kernel marked in ``fresh_bad`` (guard order) of the
+        table ``src_v`` (rows ``src_idx``)."""
+        for i in np.flatnonzero(fresh_bad):
+            self.count += 1
+            name = self.names[i]
+            self.warn.warn("out_of_range", name,
+                           f"{self.what} {name} = {src_v[src_idx[i]]:.6g} is outside "
+                           f"[{self.lo[i]:.6g}, {self.hi[i]:.6g}]: not taken, its age grows")
 
 
 @njit(cache=True, _nrt=False)

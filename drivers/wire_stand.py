@@ -289,18 +289,26 @@ class WireStand(Stand):
         self._hb_next: float | None = None
         self._hb_count = 0
         self._worst_age = 0.0
+        self._inline_compiled = False            # set by configure(): InlineIO.read_table does the read
         self.last_trip: str | None = None
 
     def _tx_plan_setup(self) -> None:
         """The compiled plan of the command and heartbeat frames (vector: the command frame's signals,
         then the heartbeat count)."""
-        frames = (self.profile.command_frame, self.profile.heartbeat_frame)
+        self._tx_frames = frames = (self.profile.command_frame, self.profile.heartbeat_frame)
         names = tuple(n for f in frames for n in self.codec.frame_signals(f))
         self._tx_plan = CanPlan(self.codec, names)
         self._tx_index = {n: i for i, n in enumerate(names)}
         self._tx_k = {f: self._tx_plan.frame(f) for f in frames}
         self._tx_vec = np.zeros(len(names))
-        self._tx_ks = np.zeros(2, dtype=np.int64)
+        #: the command vector's slots: the command frame's signals (name, index); the heartbeat's count
+        self._tx_slots = tuple((n, i) for i, n in enumerate(names) if n in self._cmd)
+        hb = [i for i, n in enumerate(names) if n not in self._cmd]
+        self._tx_hb_slot = hb[0] if hb else 0
+        for n, i in self._tx_slots:
+            self._tx_vec[i] = self._cmd[n]
+        self._tx_ks = np.array([self._tx_k[f] for f in frames], dtype=np.int64)
+        #: the rolling counter of the command frame and the heartbeat, where the next frame starts
         self._tx_counters = np.zeros(2, dtype=np.int64)
         self._tx_codes = np.zeros(2, dtype=np.int64)
         self._tx_buf = np.zeros(2 * RECORD_SIZE, dtype=np.uint8)
@@ -325,6 +333,7 @@ class WireStand(Stand):
             self._bus = can.Bus(interface=self.can_interface, channel=self.can_channel, **options)
         except (can.CanError, OSError, ValueError, ImportError) as exc:
             raise DriverError(f"cannot open CAN {self.can_interface}:{self.can_channel}: {exc}") from exc
+        self._inline_compiled = False
         self._tx_records = hasattr(self._bus, "send_records")
         self._tx_fds = POSIX_CALLS and hasattr(self._bus, "peer_fds")
         try:
@@ -338,6 +347,7 @@ class WireStand(Stand):
                                      signal_specs=None if self.profile.name == "a7v_zm44_kes" else self.profile.signals)
             elif self.io_mode == "inline":
                 self._io = InlineIO(self.codec, self._can_frames, self.can_measured, self._bus, self.map)
+                self._inline_compiled = self._io.compiled
             else:
                 self._io = ThreadIO(FrameIntake(self.codec, self._can_frames, self.can_measured), self._bus,
                                     self.map)
@@ -421,6 +431,7 @@ class WireStand(Stand):
 
     def _close_all(self) -> None:
         self._hb_on = False
+        self._inline_compiled = False
         if self._io is not None:
             try:
                 self._io.stop()
@@ -438,6 +449,7 @@ class WireStand(Stand):
         self._rx_snap_t[:] = -math.inf
         self._n.clear()
         self._tx_counter.clear()
+        self._tx_counters[:] = 0
         self._worst_age = 0.0
 
     def helper_pids(self) -> list[int]:
@@ -460,6 +472,13 @@ class WireStand(Stand):
 
     # ------------------------------------------------------------------ the tick
     def _read(self, t: float, period: float) -> Measurements:
+        if self._inline_compiled:                # one kernel call: drain, Modbus, the table (InlineIO.read_table)
+            if self._io._error is not None:
+                self._trip(self._io._error)
+            worst = self._io.read_table(self._mb_names, self._can_pos, self._mb_idx, self._table.values, self._ages)
+            if worst > self._worst_age:
+                self._worst_age = worst
+            return self._measurements
         self._check_rx()
         self._io.snapshot(self._rx_snap_v, self._rx_snap_t)
         if self._mb_names:
@@ -471,6 +490,8 @@ class WireStand(Stand):
         return self._measurements
 
     def _write(self, t: float, period: float, commands: Mapping[str, float]) -> None:
+        if self._tx_fds:
+            return self._write_compiled(t, commands)
         self._check_rx()
         try:
             for name, value in commands.items():
@@ -490,10 +511,64 @@ class WireStand(Stand):
         except (can.CanError, OSError, ValueError, KeyError, AttributeError) as exc:
             self._trip(f"write failed: {exc}", exc)
 
+    def _write_compiled(self, t: float, commands: Mapping[str, float]) -> None:
+        """:meth:`_write` where one kernel packs the frames and sends them to every peer
+        (:func:`drivers.can_records.pack_send`): the commands go straight into the plan's vector, and
+        the frames' rolling counters live in ``_tx_counters`` (command frame, heartbeat)."""
+        io = self._io
+        if not self._inline_compiled or io._error is not None:     # inline: the read saw what error() says
+            self._check_rx()
+        try:
+            vec = self._tx_vec
+            for name, i in self._tx_slots:
+                v = commands.get(name)
+                if v is not None:
+                    vec[i] = v
+            for name in self._mb_commands:
+                v = commands.get(name)
+                if v is not None and self._mb_last.get(name) != v:
+                    io.mb_write(name, float(v))
+                    self._mb_last[name] = float(v)
+            n = 1
+            if self._hb_on and (self._hb_next is None or t >= self._hb_next - 1e-9):
+                self._hb_count = (self._hb_count + 1) % 256
+                vec[self._tx_hb_slot] = self._hb_count
+                self._n["heartbeats_sent"] += 1
+                n = 2
+                nxt = t + self._hb_period if self._hb_next is None else self._hb_next + self._hb_period
+                self._hb_next = nxt if nxt > t else t + self._hb_period   # after a stall: no burst
+            fds = self._bus.peer_fds()
+            if fds.shape[0] > self._tx_errors.shape[0]:
+                self._tx_errors = np.zeros(fds.shape[0], dtype=np.int64)
+            plan = self._tx_plan
+            ks, counters, codes = self._tx_views[n]
+            size = pack_send(plan.frames, plan.sig_int, plan.sig_real, ks, vec, counters, time.time(), self._tx_buf,
+                             codes, fds, self._tx_errors)
+            if size == n * RECORD_SIZE:
+                self._bus.count_sent(n, fds.shape[0])
+            elif size < 0:                                   # a peer's queue full, or a peer gone
+                self._bus.settle_sent(self._tx_buf[:n * RECORD_SIZE], n, fds, self._tx_errors,
+                                      timeout=self.send_timeout_s)
+            else:
+                j = int(next(c for c in codes if c != PACK_OK))
+                name = plan.signal_names[j] if j >= 0 else "?"
+                raise ValueError(f"{name} = {vec[plan.index[name]]:g} is outside its DBC range" if j >= 0
+                                 else "frame buffer too short")
+            counters += 1
+            self._n["frames_sent"] += n
+        except (can.CanError, OSError, ValueError, KeyError, AttributeError) as exc:
+            self._trip(f"write failed: {exc}", exc)
+
     def _send(self, frame: str, values: Mapping[str, float]) -> None:
-        """One frame through cantools (the safe state: not on the tick's path)."""
-        msg = self.codec.encode(frame, values, counter=self._tx_counter[frame])
-        self._tx_counter[frame] += 1
+        """One frame through cantools (the safe state: not on the tick's path); the tick's frames go on
+        with the tick's rolling counters."""
+        j = self._tx_frames.index(frame) if frame in self._tx_frames else -1
+        counter = int(self._tx_counters[j]) if j >= 0 else self._tx_counter[frame]
+        msg = self.codec.encode(frame, values, counter=counter)
+        if j >= 0:
+            self._tx_counters[j] += 1
+        else:
+            self._tx_counter[frame] += 1
         self._bus.send(msg, timeout=self.send_timeout_s)
         self._n["frames_sent"] += 1
 
@@ -508,12 +583,10 @@ class WireStand(Stand):
         plan, vec = self._tx_plan, self._tx_vec
         for name, i in self._tx_index.items():
             vec[i] = self._cmd[name] if name in self._cmd else float(self._hb_count)
-        n = len(frames)
-        for m, frame in enumerate(frames):
-            self._tx_ks[m] = self._tx_k[frame]
-            self._tx_counters[m] = self._tx_counter[frame]
-            self._tx_counter[frame] += 1
-        ks, counters, codes = self._tx_views[n]
+        n = len(frames)                                     # the command frame, then the heartbeat (_tx_ks)
+        ks, next_counters, codes = self._tx_views[n]
+        counters = next_counters.copy()                     # this tick's; the next frames' are one on
+        next_counters += 1
         if self._tx_fds:
             fds = self._bus.peer_fds()
             if fds.shape[0] > self._tx_errors.shape[0]:
@@ -549,11 +622,16 @@ class WireStand(Stand):
 
     def _safe_state(self, commands: Mapping[str, float]) -> None:
         self._hb_on = False
+        if self._tx_fds:                                # the compiled write keeps the commands in its vector
+            for name, i in self._tx_slots:
+                self._cmd[name] = float(self._tx_vec[i])
         for name, default in self.profile.safe_can_defaults.items():
             self._cmd[name] = float(commands.get(name, default))
         for name, value in commands.items():
             if name in self._cmd:
                 self._cmd[name] = float(value)
+        for name, i in self._tx_slots:
+            self._tx_vec[i] = self._cmd[name]
         errors = []
         if self._bus is not None:
             try:
