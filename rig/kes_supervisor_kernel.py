@@ -72,7 +72,7 @@ def evaluate(x, age, t, dt, sig, watched, age_lim, par, st, q, src, thr, hyst, p
         src, thr, hyst, persist, level, count: the limit table (:func:`rig.supervisor_kernel.step_levels`).
 
     Returns:
-        The highest level of any row.
+        The highest level of any row, plus :data:`rig.supervisor_kernel.CHANGED` when a row's level changed.
     """
     w = _val(x, sig, 0)
     e = 0.5 * par[0] * w * w

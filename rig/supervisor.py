@@ -31,11 +31,11 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from drivers.stand import Measurements
 from models.stand_params import StandConfig
 from rig import supervisor_kernel as K
+from rig.supervisor_kernel import CHANGED
 from rig.safe_stop import Trip
 
 __all__ = ["Supervisor", "Row", "DEFAULT_ROWS", "limit_table", "LEVELS"]
@@ -164,13 +164,6 @@ class Transition:
     values: dict[str, float] = field(default_factory=dict)
 
 
-@njit(cache=True, _nrt=False)
-def _changed(a, b):
-    """Whether two int64 vectors differ (np.array_equal costs ~2 µs a tick)."""
-    for i in range(a.shape[0]):
-        if a[i] != b[i]:
-            return True
-    return False
 
 
 class LimitSupervisor:
@@ -208,7 +201,6 @@ class LimitSupervisor:
         self._prev = self.level.copy()
         self.top = 0
         self._m: Measurements | None = None
-        _changed(self.level, self._prev)         # load the kernel now, not in the first tick
 
     def _evaluate(self, m: Measurements, t: float, commands: dict[str, float]) -> int:
         raise NotImplementedError
@@ -223,8 +215,9 @@ class LimitSupervisor:
     def check(self, m: Measurements, t: float, commands: dict[str, float]) -> list[Transition]:
         """Evaluate the table on this tick's measurements; return the level changes (usually none)."""
         self._m = m
-        self.top = self._evaluate(m, t, commands)
-        if not _changed(self.level, self._prev):
+        r = self._evaluate(m, t, commands)
+        self.top = r & (CHANGED - 1)
+        if not r & CHANGED:
             return []
         out = []
         for i in np.flatnonzero(self.level != self._prev):

@@ -28,7 +28,10 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["QUANTITIES", "Q", "N_Q", "SIG", "N_SIG", "P", "N_P", "N_STATE", "evaluate", "step_levels"]
+#: added to :func:`step_levels`' (and so :func:`evaluate`'s) highest level when a row's level changed
+CHANGED = 4
+
+__all__ = ["CHANGED", "QUANTITIES", "Q", "N_Q", "SIG", "N_SIG", "P", "N_P", "N_STATE", "evaluate", "step_levels"]
 
 #: monitored quantities (name, SI unit)
 QUANTITIES = (
@@ -72,9 +75,10 @@ def step_levels(q, src, thr, hyst, persist, level, count):
     updated in place.
 
     Returns:
-        The highest level of any row.
+        The highest level of any row, plus :data:`CHANGED` when any row's level changed.
     """
     top = 0
+    changed = 0
     for i in range(src.shape[0]):
         v = q[src[i]]
         lv = level[i]
@@ -93,9 +97,11 @@ def step_levels(q, src, thr, hyst, persist, level, count):
         if new == lv and 0 < lv < 3 and v < thr[i, lv - 1] * (1.0 - hyst[i]):
             new = lv - 1                     # one level down, through the hysteresis
         level[i] = new
+        if new != lv:
+            changed = CHANGED
         if new > top:
             top = new
-    return top
+    return top + changed
 
 
 @njit(cache=True, error_model="numpy")
@@ -140,7 +146,7 @@ def evaluate(x, age, cmd, t, dt, sig, watched, age_lim, par, st, q,
             are updated.
 
     Returns:
-        The highest level of any row.
+        The highest level of any row, plus :data:`CHANGED` when a row's level changed (:func:`step_levels`).
     """
     p = _val(x, sig, 0)
     w_em = _val(x, sig, 1)
