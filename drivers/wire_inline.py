@@ -60,8 +60,8 @@ def _ages(now, stamps, pos, values_src, values, ages):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def read_tick(fd, report, frames, sig_int, sig_real, lookup, accept, buf, now, rx_v, rx_t, last, counts, refused,
-              status, detail, mb_due, seq, tab_v, tab_t, mb_src, lo, hi, good_v, good_t, seen_t, mb_v, mb_t,
+def read_tick(now, mb_due, fd, report, frames, sig_int, sig_real, lookup, accept, buf, rx_v, rx_t, last, counts,
+              refused, status, detail, seq, tab_v, tab_t, mb_src, lo, hi, good_v, good_t, seen_t, mb_v, mb_t,
               fresh_bad, can_pos, mb_pos, mb_idx, values, ages):
     """A tick's whole read in one call: drain socket ``fd`` into the CAN table (``rx_v``/``rx_t``,
     :func:`drivers.can_records.drain_intake`), take the poller's Modbus table when ``mb_due``
@@ -69,7 +69,8 @@ def read_tick(fd, report, frames, sig_int, sig_real, lookup, accept, buf, now, r
     and its age from CAN signal ``k``, ``values[mb_idx[k]]`` from Modbus signal ``mb_pos[k]`` (ages
     ``now - stamp`` [s]).  Returns ``(records taken, Modbus result, largest finite age [s])``; the
     Modbus result is -2 when not due, -1 while the poller was writing (not taken), else the new bad
-    samples (marked in ``fresh_bad``)."""
+    samples (marked in ``fresh_bad``).  (What changes from tick to tick comes first: the caller binds
+    the rest once, :meth:`InlineIO.bind_table`.)"""
     taken = drain_intake(fd, 64, report, frames, sig_int, sig_real, lookup, accept, buf, now, rx_v, rx_t, last,
                          counts, refused, status, detail)
     mb = -2
@@ -167,25 +168,27 @@ class InlineIO(ThreadIO):
             self._mb_pos_cache[names] = pos
         _ages(now, self._mb_stamp, pos, self._mb_v, values, ages)
 
-    def read_table(self, names: tuple[str, ...], can_pos: np.ndarray, mb_idx: np.ndarray, values: np.ndarray,
-                   ages: np.ndarray) -> float:
-        """The tick's read in one kernel call (:func:`read_tick`): what has arrived on CAN into
-        ``values[can_pos]`` (the intake's signal order), the Modbus signals ``names`` into
-        ``values[mb_idx]``, their ages [s] into ``ages``.  Returns the largest finite age [s].
-        Only with the compiled socket calls (``self.compiled``); a failed receive is :meth:`error`."""
-        now = time.monotonic()
-        pos = self._mb_pos_cache.get(names)
-        if pos is None:
-            pos = np.array([self._mb_pos[n] for n in names], dtype=np.int64)
-            self._mb_pos_cache[names] = pos
+    def bind_table(self, names: tuple[str, ...], can_pos: np.ndarray, mb_idx: np.ndarray, values: np.ndarray,
+                   ages: np.ndarray) -> None:
+        """Where :meth:`read_bound` puts what it reads: CAN signal ``k`` (the intake's order) into
+        ``values[can_pos[k]]``, the Modbus signals ``names`` into ``values[mb_idx]``, their ages [s]
+        into ``ages``.  The kernel's arrays are gathered here once, not in every tick."""
+        pos = np.array([self._mb_pos[n] for n in names], dtype=np.int64)
         r, g, p = self.records, self.guard, self.records.plan
         seq, tv, tt = self.poller.table()
-        taken, mb, worst = read_tick(
-            self._rx_fd if self._error is None else -1, r.report, p.frames, p.sig_int, p.sig_real, p.lookup,
-            r.accept, r.buf, now, self._values, self._stamps, r.last, self._counts, r.refused, r.status, r.detail,
-            now >= self._mb_next, seq, tv, tt, self._mb_src, g.lo, g.hi, g._good_v, g._good_t, g._seen_t,
-            self._mb_v, self._mb_stamp, self._fresh_bad, can_pos, pos, mb_idx, values, ages)
-        rep = r.report
+        self._bound = (r.report, p.frames, p.sig_int, p.sig_real, p.lookup, r.accept, r.buf, self._values,
+                       self._stamps, r.last, self._counts, r.refused, r.status, r.detail, seq, tv, tt, self._mb_src,
+                       g.lo, g.hi, g._good_v, g._good_t, g._seen_t, self._mb_v, self._mb_stamp, self._fresh_bad,
+                       can_pos, pos, mb_idx, values, ages)
+
+    def read_bound(self) -> float:
+        """The tick's read in one kernel call (:func:`read_tick`) into the table of :meth:`bind_table`;
+        returns the largest finite age [s].  Only with the compiled socket calls (:attr:`compiled`);
+        a failed receive is :meth:`error`."""
+        now = time.monotonic()
+        taken, mb, worst = read_tick(now, now >= self._mb_next, self._rx_fd if self._error is None else -1,
+                                     *self._bound)
+        rep = self.records.report
         if rep[D_READ]:
             self.bus.count_drained(int(rep[D_RECORDS]), int(rep[D_BAD]))
             if rep[D_ERRNO] or rep[D_MARKED]:
@@ -193,8 +196,14 @@ class InlineIO(ThreadIO):
         if mb >= 0:
             self._mb_next = now + MB_REFRESH_S  # (not taken while the poller writes it: the next tick)
             if mb > 0:
-                g.report_fresh_bad(self._fresh_bad, tv, self._mb_src)
+                self.guard.report_fresh_bad(self._fresh_bad, self.poller.table_v, self._mb_src)
         return worst
+
+    def read_table(self, names: tuple[str, ...], can_pos: np.ndarray, mb_idx: np.ndarray, values: np.ndarray,
+                   ages: np.ndarray) -> float:
+        """:meth:`bind_table` then :meth:`read_bound`: one read into that table."""
+        self.bind_table(names, can_pos, mb_idx, values, ages)
+        return self.read_bound()
 
     def _settle_drain(self, now: float) -> None:
         """After :func:`read_tick`: a failed receive becomes :meth:`error`; marked records are explained."""

@@ -348,6 +348,8 @@ class WireStand(Stand):
             elif self.io_mode == "inline":
                 self._io = InlineIO(self.codec, self._can_frames, self.can_measured, self._bus, self.map)
                 self._inline_compiled = self._io.compiled
+                if self._inline_compiled:
+                    self._io.bind_table(self._mb_names, self._can_pos, self._mb_idx, self._table.values, self._ages)
             else:
                 self._io = ThreadIO(FrameIntake(self.codec, self._can_frames, self.can_measured), self._bus,
                                     self.map)
@@ -475,7 +477,7 @@ class WireStand(Stand):
         if self._inline_compiled:                # one kernel call: drain, Modbus, the table (InlineIO.read_table)
             if self._io._error is not None:
                 self._trip(self._io._error)
-            worst = self._io.read_table(self._mb_names, self._can_pos, self._mb_idx, self._table.values, self._ages)
+            worst = self._io.read_bound()
             if worst > self._worst_age:
                 self._worst_age = worst
             return self._measurements

@@ -49,12 +49,14 @@ def main() -> int:
     from rig.cli import main as rig_main
 
     _timed(stand.Stand, "read", "read")
-    _timed(wire_inline.InlineIO, "drain", "read: CAN drain + intake")
-    _timed(wire_inline.InlineIO, "mb_latest_into", "read: Modbus values")
+    _timed(wire_inline.InlineIO, "read_bound", "read: InlineIO.read_bound")
+    _timed(wire_inline, "read_tick", "read: kernel (recv, intake, table)")
     _timed(supervisor.LimitSupervisor, "check", "supervisor")
+    _timed(supervisor.LimitSupervisor, "apply_caps", "supervisor: caps")
     _timed(stand.Stand, "write", "write")
-    _timed(wire_stand.WireStand, "_send_frames", "write: pack + send")
+    _timed(wire_stand, "pack_send", "write: kernel (pack, send)")
     _timed(can_unix.UnixDatagramBus, "peer_fds", "write: peers")
+    _timed(wire_stand.WireStand, "_write_compiled", "write: _write_compiled")
     _timed(log_process.LogProcess, "push", "log row")
     _timed(run._StepState, "finished", "step: finished?")
     atexit.register(_report)
