@@ -18,7 +18,6 @@ from drivers.wire_stand import _assemble
 from tests.unit.drivers.test_can_records import _codec, _record, _stand_frames, _stream
 
 ROOT = Path(__file__).resolve().parents[3]
-logging.getLogger("drivers.wire_io").setLevel(logging.CRITICAL)
 
 
 def _io(tmp_path: Path, name: str):
@@ -42,7 +41,8 @@ def _fill_poller(io: InlineIO, rng: np.random.Generator, now: float) -> None:
     p.table_seq[0] += 2
 
 
-def test_read_table_gives_the_table_of_the_python_read(tmp_path):
+def test_read_table_gives_the_table_of_the_python_read(tmp_path, caplog):
+    caplog.set_level(logging.CRITICAL, logger="drivers.wire_io")      # the refused value's warnings
     ref, ref_rx, ref_tx, signals = _io(tmp_path, "ref")
     got, got_rx, got_tx, _ = _io(tmp_path, "got")
     assert got.compiled
