@@ -42,6 +42,8 @@ log = logging.getLogger("drivers.wire_io")
 
 #: the Modbus table is copied from the poller at most this often [s] (its registers change every 20 ms)
 MB_REFRESH_S = 0.005
+#: datagrams one drain reads at most (drivers.can_records.RecordIntake.drain, rig_unix's drain_records)
+DRAIN_MAX = 64
 
 
 @njit(cache=True, _nrt=False)
@@ -128,24 +130,35 @@ class InlineIO(ThreadIO):
         self._stop.set()
         self.poller.stop()
 
-    def drain(self) -> None:
-        """Take every frame that has arrived, without waiting."""
+    def drain(self) -> int:
+        """Take every frame that has arrived, without waiting (at most :data:`DRAIN_MAX` datagrams);
+        returns the datagrams read."""
         if self._error is not None:
-            return
+            return 0
         try:
             if self._rx_fd < 0:
-                n, _ = self.bus.drain_records(self.records.buf)
+                n, read = self.bus.drain_records(self.records.buf)
                 if n:
                     self.records.take(n, time.monotonic(), self._values, self._stamps, self._counts)
-                return
+                return read
             self.records.drain(self._rx_fd, time.monotonic(), self._values, self._stamps, self._counts)
         except (can.CanError, OSError, ValueError) as exc:
             self._error = f"CAN receive failed: {exc}"
             log.error("CAN receive failed: %s", exc)
-            return
+            return 0
         rep = self.records.report
         if rep[D_READ]:
             self.bus.count_drained(int(rep[D_RECORDS]), int(rep[D_BAD]))
+        return int(rep[D_READ])
+
+    def discard_queued(self) -> None:
+        """Read everything that waited in the queue -- several drains when more than one takes -- and
+        forget the rolling counters seen: the frames a full queue refused meanwhile are not "lost" on
+        the wire, and the next frame is not a skip."""
+        for _ in range(10_000):
+            if self.drain() < DRAIN_MAX or self._error is not None:
+                break
+        self.forget_counters()
 
     def forget_counters(self) -> None:
         """Forget the rolling counters seen (after frames that waited unread in the queue)."""

@@ -30,7 +30,11 @@ What it guarantees:
   call) and ``RIG_Heartbeat`` (every 10 ms of the ``t`` passed in, not of the
   wall clock) with ``send(timeout=send_timeout_s)`` — 1 ms by default, the
   longest a send may wait for a full queue; a frame a full peer did not take
-  is counted by the bus, not raised — and *queues* the Modbus writes of
+  is counted by the bus, not raised.  On ``rig_unix`` the tick's send does not
+  wait at all: a peer whose queue is full has not read for ten frames, and a
+  millisecond's wait would cost the loop its next deadline and still not get
+  the frame through; the frame is dropped for that peer and counted
+  (``dropped_full``).  It *queues* the Modbus writes of
   ``em/enable``, ``em/speed_setpoint``, ``valve/px10_reverse`` and
   ``valve/px06``, only when their value changed (range-checked here).  The
   poller sends them at its own rate.
@@ -402,6 +406,8 @@ class WireStand(Stand):
 
     def _on_activate(self) -> None:
         self._check_rx()
+        if self._tx_fds:
+            self._bus.peer_fds()                # the peers found and connected now (ms), not in the first tick
         if self.io_mode == "inline":
             self._catch_up()
         state = self._latest_can("stand/state")
@@ -420,8 +426,8 @@ class WireStand(Stand):
         start = time.monotonic()
         end = start + 3.0 * longest + 0.05
         v, t = np.empty_like(self._rx_snap_v), np.empty_like(self._rx_snap_t)
-        self._io.snapshot(v, t)                 # the old frames out ...
-        self._io.forget_counters()              # ... and their rolling counters: no "lost" or "repeated" next
+        self._io.discard_queued()               # the old frames out, and their rolling counters: no "lost"
+                                                # or "repeated" next for frames the full queue refused
         while True:
             self._io.snapshot(v, t)
             if bool((t >= start).all()) or time.monotonic() > end:
@@ -548,9 +554,8 @@ class WireStand(Stand):
                              codes, fds, self._tx_errors)
             if size == n * RECORD_SIZE:
                 self._bus.count_sent(n, fds.shape[0])
-            elif size < 0:                                   # a peer's queue full, or a peer gone
-                self._bus.settle_sent(self._tx_buf[:n * RECORD_SIZE], n, fds, self._tx_errors,
-                                      timeout=self.send_timeout_s)
+            elif size < 0:                  # a peer's queue full (dropped, counted: a tick does not wait), or gone
+                self._bus.settle_sent(self._tx_buf[:n * RECORD_SIZE], n, fds, self._tx_errors, timeout=0.0)
             else:
                 j = int(next(c for c in codes if c != PACK_OK))
                 name = plan.signal_names[j] if j >= 0 else "?"
