@@ -15,6 +15,16 @@ from pathlib import Path
 from rig.errors import ConfigError, RigError
 
 
+def _cpu_arg(text: str) -> int | None:
+    """``--cpu``: a CPU number, ``auto`` or ``none`` (:func:`realtime.os_tuning.loop_cpu`)."""
+    from realtime.os_tuning import loop_cpu
+
+    try:
+        return loop_cpu(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _steps_and_exit(res) -> int:
     """Print how each step ended; exit code 0, or 1 when a step failed or the run tripped."""
     for s in res.steps_done:
@@ -285,7 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a late tick: skip the missed deadlines (count them) or run them back to back")
     ru.add_argument("--max-overruns", type=int, default=0, metavar="N",
                     help="abort after N consecutive overruns (default 0: never)")
-    ru.add_argument("--cpu", type=int, metavar="N", help="pin the loop to CPU N (when permitted)")
+    ru.add_argument("--cpu", type=_cpu_arg, default="auto", metavar="N|auto|none",
+                    help="pin the loop to CPU N, the helpers off it (when permitted); default auto: the last "
+                         "CPU when there are two or more")
     ru.add_argument("--fifo", type=int, default=0, metavar="PRIO",
                     help="SCHED_FIFO at this priority and locked memory (when permitted; default off)")
     ru.add_argument("--live", nargs="?", const="rrd", metavar="URL",

@@ -47,6 +47,10 @@ POLL_S = 0.01
 CHUNK_S = 0.1
 #: live traces are sent to rerun once the kept rows span this much run time [s]
 LIVE_FLUSH_S = 0.5
+#: sent by :meth:`LogProcess.start` and skipped by the child: the first put starts the event queue's
+#: feeder thread, which must exist before the loop pins itself to its CPU (a thread inherits the
+#: affinity of the thread that starts it, and the tuning moves the threads there are off that CPU)
+_FEEDER_START = "feeder-start"
 
 
 #: storage precisions a log may be written with (see :meth:`rig.mcap_log.LogWriter.add_channel`)
@@ -162,6 +166,8 @@ def _child(ring_name: str, path: str, channels: Sequence[ChannelSpec], metadata:
                 if ev is None:          # the parent's last word: every event is in
                     done = True
                     return
+                if ev == _FEEDER_START:
+                    continue
                 w.write_event(*ev)
 
         while True:
@@ -248,6 +254,7 @@ class LogProcess:
             if time.monotonic() > deadline:
                 raise RuntimeError(f"logger process for {self.path} did not start in {wait_s} s")
             time.sleep(0.005)
+        self._events.put(_FEEDER_START)
         return self
 
     @property

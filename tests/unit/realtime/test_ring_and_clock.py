@@ -129,3 +129,19 @@ def test_tuning_reports_what_it_did_and_restores():
     assert gc.isenabled()
     with pytest.raises(ValueError):
         OverrunPolicy("sometimes")
+
+
+def test_loop_cpu_takes_a_number_auto_or_none():
+    import os
+
+    import pytest
+
+    from realtime.os_tuning import loop_cpu
+
+    assert loop_cpu("none") is None and loop_cpu(" None ") is None
+    assert loop_cpu("3") == 3 and loop_cpu("0") == 0
+    allowed = sorted(os.sched_getaffinity(0))
+    assert loop_cpu("auto") == (allowed[-1] if len(allowed) >= 2 else None)   # a CPU of its own, or nothing
+    for bad in ("-1", "x", "1.5", ""):
+        with pytest.raises(ValueError):
+            loop_cpu(bad)
