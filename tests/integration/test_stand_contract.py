@@ -571,3 +571,28 @@ def test_process_io_needs_an_interface_that_opens_a_channel_twice(cfg, codec, rm
     assert WireStand(cfg, codec, rmap, can_interface="rig_unix", can_channel="x").io_mode == "inline"
     with pytest.raises(ValueError, match="raw records"):
         WireStand(cfg, codec, rmap, can_interface="socketcan", can_channel="can0", io="inline")
+
+
+@pytest.mark.parametrize("io", ["inline", "thread"])
+def test_the_ticks_and_the_safe_state_frame_continue_one_rolling_counter(emulator, cfg, codec, rmap, io):
+    """The tick's compiled send and the safe state's cantools frame number RIG_Command alike: the
+    emulator sees no repeated counter, and a skipped one only where a full queue dropped a frame."""
+    emu, channel, port = emulator()
+    stand = WireStand(cfg, codec, rmap, can_channel=channel, modbus_port=port, io=io)
+    stand.configure()
+    drv = Driver(stand, realtime=True)
+    try:
+        stand.activate()
+        drv.set({**RUN, "a7v/displacement_setpoint": 0.6})
+        drv.until(lambda v, a: abs(v["a7v/displacement"] - 0.6) < 0.05, 15.0, "the displacement at 0.6")
+        drv.hold(0.5)                                       # ~250 ticks of frames
+        stand.deactivate()                                  # the safe state's frame, through cantools
+        drv.until(lambda v, a: v["a7v/displacement"] < 0.25, 10.0, "the displacement back at k_min")
+        dropped = stand.stats()["can_frames_dropped"]
+    finally:
+        drv.close()
+        stand.shutdown()
+    c = emu.stop()["counters"]
+    assert c["can_rx"] > 100                                # the ticks' frames arrived
+    assert c.get("can_rx_counter_repeated", 0) == 0         # (a counter that never counted is absent)
+    assert c.get("can_rx_counter_skipped", 0) <= dropped
