@@ -11,13 +11,18 @@ Expected values from config/stands/kes.yaml by hand (J = 10.11 kg·m²):
   drive's power corner 75 kW / 200 N·m = 375 rad/s (at 18.96 s), then the
   drive's 75 kW (the losses, below 1 N·m, and the 5 ms torque lag change
   that by < 0.5 %);
-* ``bearing_overheat=30000``: 30 kW more into the drive-end bearing
-  (C = 6000 J/K) heats it by 5 K/s from 20 °C, so it passes the 100 °C trip
-  about 16 s after the emulator started (the run starts a second or two
-  later): during the spin-up; the safe stop then brakes at min(400 N·m, 20 kW / w):
-  the brake power never exceeds its 20 kW rating (measured ``brake/power``;
-  + 1 % for the sensor's noise and the 50 ms caliper lag against a falling
-  speed), and the rotor reaches the safe speed (100 rpm).
+* ``bearing_overheat=60000``: 60 kW more into the drive-end bearing
+  (C = 6000 J/K) heats it by 10 K/s from 20 °C (the cooling, (T - 20 °C) / R C
+  with R C = 600 s, takes < 1 % of that), so it passes the 100 °C trip
+  about 8 s after the emulator started and the supervisor stops after its
+  1 s persistence, by 9 s (the run starts up to a second or two
+  later): during the spin-up, at about 150 rad/s (19.8 rad/s² from 0.5 s),
+  three times the brake's corner speed 20 kW / 400 N·m = 50 rad/s; the safe
+  stop then brakes at min(400 N·m, 20 kW / w): the brake power never exceeds
+  its 20 kW rating (measured ``brake/power``; + 1 % for the sensor's noise and
+  the 50 ms caliper lag against a falling speed), and the rotor reaches the
+  safe speed (100 rpm).  (The rotor's 114 kJ at 150 rad/s take about 6 s to
+  brake; 30 kW, which trips at about 17 s and 310 rad/s, took 25 s.)
 """
 from __future__ import annotations
 
@@ -122,6 +127,7 @@ def test_a_kes_cyclogram_runs_over_the_wire(cyclogram, tmp_path, host_stall_retr
     assert r["kind"] == "wall" and r["same"] and r["signals_compared"] == 4, r
 
 
+@pytest.mark.offline
 def test_a_stepped_kes_run_replays_bit_for_bit(cyclogram, tmp_path):
     out = tmp_path / "fast.mcap"
     rig("run", cyclogram, "--fast", "--stand-config", STAND, "--out", out)
@@ -132,19 +138,20 @@ def test_a_stepped_kes_run_replays_bit_for_bit(cyclogram, tmp_path):
 def test_a_bearing_overheating_trips_and_the_brake_stops_the_rotor_within_its_rating(cyclogram, tmp_path,
                                                                                     host_stall_retry):
     out = tmp_path / "trip.mcap"
-    res = run_on_the_wire(cyclogram, "--fault", "bearing_overheat=30000", "--safe-wait", "120", out=out,
+    res = run_on_the_wire(cyclogram, "--fault", "bearing_overheat=60000", "--safe-wait", "120", out=out,
                           note=host_stall_retry)
     assert res.returncode == 1, res.stdout + res.stderr
     log = read_log(out)
     kinds = [e["kind"] for e in log.events]
     trip = next(e for e in log.events if e["kind"] == "trip")
     assert "bearing temperature DE" in trip["message"]
-    assert 8.0 < trip["t"] < 17.0                                # ~16 s after the emulator's start, by hand
+    assert 4.0 < trip["t"] < 9.0                                 # 8 s + 1 s after the emulator's start, by hand
     policy = [e for e in log.events if e["kind"] == "safe_stop_policy"]
     assert policy and "braking within 20 kW" in policy[0]["message"]
     assert "safe" in kinds[kinds.index("safe_stop"):]
     m, c = log.channels["/measurements"], log.channels["/commands"]
     after = m.t > trip["t"]
+    assert m["kes/speed"][after][0] > 2 * 20e3 / 400.0           # the stop starts above twice the brake's corner
     assert np.nanmax(m["brake/power"][after]) <= 20e3 * 1.01
     assert np.nanmax(m["brake/torque"][after]) > 100.0           # it did brake
     assert np.all(c["drive/torque_setpoint"][c.t > trip["t"] + 0.01] == 0.0)
