@@ -17,26 +17,32 @@ def _isolated_latches(tmp_path, monkeypatch):
 
 # ------------------------------------------------------------------ retries after a host stall
 #: (test id, why) of every wire run a test ran again because the host stalled it (reported at the end)
-_RETRIES = pytest.StashKey[list]()
+_RETRIES: list[tuple[str, str]] = []
+_RETRY_PROPERTY = "host_stall_retry"
 
 
 def pytest_configure(config):
-    config.stash[_RETRIES] = []
+    _RETRIES.clear()
 
 
 @pytest.fixture
 def host_stall_retry(request):
     """``note(why)``: a test runs its wire run again because the log shows the host stalled it; every such
-    retry is counted and listed in the session's summary (so a full run says how many it needed)."""
+    retry is counted and listed in the session's summary (so a full run says how many it needed).  A retry
+    travels in the test's report (``user_properties``), so that pytest-xdist's workers report theirs too."""
     def note(why: str) -> None:
-        request.config.stash[_RETRIES].append((request.node.nodeid, why))
+        request.node.user_properties.append((_RETRY_PROPERTY, why))
     return note
 
 
+def pytest_runtest_logreport(report):
+    if report.when == "teardown":            # the test's last report: it carries every retry noted
+        _RETRIES.extend((report.nodeid, why) for key, why in report.user_properties if key == _RETRY_PROPERTY)
+
+
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
-    retries = config.stash.get(_RETRIES, [])
-    if not retries and not any("integration" in str(a) for a in config.args):
+    if not _RETRIES and not any("integration" in str(a) for a in config.args):
         return
-    terminalreporter.write_line(f"wire runs retried after a host stall: {len(retries)}")
-    for nodeid, why in retries:
+    terminalreporter.write_line(f"wire runs retried after a host stall: {len(_RETRIES)}")
+    for nodeid, why in _RETRIES:
         terminalreporter.write_line(f"  {nodeid}: {why}")
