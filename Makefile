@@ -27,12 +27,14 @@ demo: $(STAMP)
 	$(BIN)/rig review --brief $(OUT)/stand_regimes_ab.mcap
 	@echo "log: $(OUT)/stand_regimes_ab.mcap  live traces: $(OUT)/stand_regimes_ab.rrd  plot: $(OUT)/stand_regimes_ab.png"
 
-# the unit tests on TEST_WORKERS processes (nothing in them is timed); the integration tests one at a
-# time: their wall-clock runs must not compete with each other for the two cores
+# first the unit tests and the offline integration tests (nothing on the wall clock) on TEST_WORKERS
+# processes (--dist loadgroup: each offline module on one worker, its module fixtures built once); then
+# the wall-clock integration tests one at a time, with nothing else running: their runs must not
+# compete with each other or with CPU-bound tests for the two cores (tests/integration/conftest.py)
 TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) tests/unit
-	$(BIN)/python -m pytest -q tests/integration
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup -m "not wall_clock" tests/unit tests/integration
+	$(BIN)/python -m pytest -q -m wall_clock tests/integration
 
 bench: $(STAMP)
 	@command -v cyclictest >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq rt-tests) >/dev/null 2>&1; } || echo "cyclictest (rt-tests) not available: the loop-lateness reference is skipped"

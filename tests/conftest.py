@@ -23,6 +23,10 @@ _RETRY_PROPERTY = "host_stall_retry"
 
 def pytest_configure(config):
     _RETRIES.clear()
+    config.addinivalue_line("markers", "offline: an integration test that runs nothing against the wall clock "
+                                       "(stepped clock, rig simulate, input checks, log tools)")
+    config.addinivalue_line("markers", "wall_clock: an integration test not marked offline (set in "
+                                       "tests/integration/conftest.py): run it with nothing else beside it")
 
 
 @pytest.fixture

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.offline          # nothing on the wall clock (tests/integration/conftest.py)
 ROOT = Path(__file__).resolve().parents[2]
 STAND = ROOT / "config" / "stands" / "a7v_zm44_kes.yaml"
 CYCLOGRAM = ROOT / "config" / "cyclograms" / "stand_regimes_ab.yaml"

@@ -20,6 +20,7 @@ import pytest
 from rig.bus_simulate import simulate_bus
 from rig.mcap_log import read_log
 
+pytestmark = pytest.mark.offline          # nothing on the wall clock (tests/integration/conftest.py)
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "config" / "cyclograms" / "bus_fig4_single_cycle.yaml"
 RPM = 30.0 / np.pi

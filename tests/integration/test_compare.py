@@ -18,6 +18,7 @@ from rig.kpis import kpis
 from rig.mcap_log import read_log
 from rig.review import review_summary
 
+pytestmark = pytest.mark.offline          # nothing on the wall clock (tests/integration/conftest.py)
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "config" / "cyclograms" / "stand_smoke.yaml"
 STAND = ROOT / "config" / "stands" / "a7v_zm44_kes.yaml"

@@ -356,6 +356,7 @@ def test_modbus_server_listens_on_loopback_only(rig):
 
 @pytest.mark.parametrize("spec", ["can_drop=2", "freeze=nope/sensor", "bias=hst/pressure", "warp=9",
                                   "modbus_exception=x", "latency=em/speed:-1", "estop=1"])
+@pytest.mark.offline
 def test_bad_fault_spec_is_bad_input_naming_the_argument(spec, tmp_path):
     r = subprocess.run([sys.executable, "-m", "rig.cli", "emulate", "--stand-config", str(STAND),
                         "--can-channel", str(tmp_path / "c"), "--fault", spec],
@@ -429,6 +430,7 @@ def test_after_a_host_stall_the_model_catches_up_with_the_wall_clock(rig):
 
 
 # ---------------------------------------------------------------- fault switches in process
+@pytest.mark.offline
 def test_fault_specs_parse_into_switches():
     from sim_hw.faults import FaultSwitches
 
@@ -441,6 +443,7 @@ def test_fault_specs_parse_into_switches():
     assert f.describe() == {}
 
 
+@pytest.mark.offline
 def test_sensor_faults_freeze_bias_delay_and_force_readings():
     from sim_hw.faults import FORCED_OVERPRESSURE_FACTOR, FaultSwitches
 
@@ -460,6 +463,7 @@ def test_sensor_faults_freeze_bias_delay_and_force_readings():
     assert v["hst/pressure"] == FORCED_OVERPRESSURE_FACTOR * 1e7
 
 
+@pytest.mark.offline
 def test_can_drop_fraction_drops_about_that_share():
     from sim_hw.faults import FaultSwitches
 

@@ -17,6 +17,7 @@ import pytest
 
 from rig.fault_campaign import FAULTS, MOMENTS
 
+pytestmark = pytest.mark.offline          # nothing on the wall clock (tests/integration/conftest.py)
 ROOT = Path(__file__).resolve().parents[2]
 
 

@@ -31,6 +31,7 @@ import yaml
 
 from rig.mcap_log import read_log
 
+pytestmark = pytest.mark.offline          # nothing on the wall clock (tests/integration/conftest.py)
 ROOT = Path(__file__).resolve().parents[2]
 CYC = ROOT / "config" / "cyclograms"
 RIG = [sys.executable, "-m", "rig.cli"]

@@ -23,6 +23,7 @@ import pytest
 from rig.mcap_log import LogWriter, read_log
 from rig.replay import add_replay_parser, run_replay_command
 
+pytestmark = pytest.mark.offline          # nothing on the wall clock (tests/integration/conftest.py)
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = "config/cyclograms/stand_smoke.yaml"            # relative, as a user types it (resolved from the checkout)
 STAND = ROOT / "config" / "stands" / "a7v_zm44_kes.yaml"

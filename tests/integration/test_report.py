@@ -21,6 +21,7 @@ import pytest
 from rig.mcap_reader import read_log
 from rig.report_theory import rerun_stand_models
 
+pytestmark = pytest.mark.offline          # nothing on the wall clock (tests/integration/conftest.py)
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "config" / "cyclograms" / "stand_smoke.yaml"
 

@@ -43,6 +43,7 @@ def both(tmp_path_factory):
     return phases(d / "fast.mcap"), phases(d / "sim.mcap")
 
 
+@pytest.mark.offline
 def test_run_fast_and_simulate_agree_on_the_experiment(both):
     (fast, s_fast), (sim, s_sim) = both
     assert list(fast) == list(sim)
@@ -53,6 +54,7 @@ def test_run_fast_and_simulate_agree_on_the_experiment(both):
     assert s_fast["completed"] and s_fast["run"]["clock"] == "stepped"
 
 
+@pytest.mark.offline
 def test_a_relief_setting_above_the_pressure_limit_is_refused_before_anything_starts(tmp_path):
     # the same stand with a 40 bar limit: regime A's relief setting (50 bar, initial) is outside the envelope
     text = STAND.read_text().replace("  pressure_max_bar: 100", "  pressure_max_bar: 40")
@@ -67,6 +69,7 @@ def test_a_relief_setting_above_the_pressure_limit_is_refused_before_anything_st
     assert line > 0
 
 
+@pytest.mark.offline
 def test_an_em_speed_limit_trips_the_run_and_waits_for_the_flywheels(tmp_path):
     # a 1500 rpm EM limit: the mains-fed EM runs up to 1592 rpm, so the supervisor goes warn (1350 rpm),
     # derate (1425 rpm; capping a speed command of 0 -- the mains -- changes nothing) and safe stop at
@@ -92,6 +95,7 @@ def test_an_em_speed_limit_trips_the_run_and_waits_for_the_flywheels(tmp_path):
     assert s["signals"]["em/speed"]["max"] < 1.02 * 1500 * math.pi / 30
 
 
+@pytest.mark.offline
 def test_bad_cyclogram_for_run_is_refused_before_anything_starts(tmp_path):
     bad = tmp_path / "cyc.yaml"
     bad.write_text(CYC.read_text().replace("targets: {em/enable: 1}", "targets: {em/enabel: 1}"))
@@ -100,6 +104,7 @@ def test_bad_cyclogram_for_run_is_refused_before_anything_starts(tmp_path):
     assert res.returncode == 2 and "em/enabel" in res.stderr and not out.exists()
 
 
+@pytest.mark.offline
 def test_live_traces_go_to_a_headless_rrd_that_rerun_verifies(tmp_path):
     import shutil
     import re
@@ -186,6 +191,7 @@ def test_faults_from_a_file_and_a_bad_fault_file(tmp_path):
     assert not (tmp_path / "x.mcap").exists()
 
 
+@pytest.mark.offline
 def test_derating_holds_kes1_below_a_lower_limit(tmp_path):
     # a 2000 rpm KES1 limit: unchecked, regime A would end at the kinematic limit, 212 rad/s = 2025 rpm
     # (the nominal run); the supervisor warns at 0.9 (1800 rpm), derates at 0.95 (1900 rpm) by capping
@@ -203,6 +209,7 @@ def test_derating_holds_kes1_below_a_lower_limit(tmp_path):
     assert not [e for e in s["events"] if e["kind"] == "trip"]
 
 
+@pytest.mark.offline
 def test_fast_with_a_fault_runs_the_in_process_emulation_of_the_io_controller(tmp_path):
     # --fast --fault estop: the stepped stand with the emulator's I/O behaviour, the e-stop pressed from
     # t = 0: the stand's own trip and the supervisor's safe stop on the first status report
@@ -217,6 +224,7 @@ def test_fast_with_a_fault_runs_the_in_process_emulation_of_the_io_controller(tm
     assert bad.returncode == 2 and "--fault" in bad.stderr and not (tmp_path / "b.mcap").exists()
 
 
+@pytest.mark.offline
 def test_simulate_refuses_a_cyclogram_outside_the_envelope(tmp_path):
     text = STAND.read_text().replace("  pressure_max_bar: 100", "  pressure_max_bar: 40")
     stand = tmp_path / "stand.yaml"

@@ -8,10 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 
 from rig.mcap_log import read_log
 
+pytestmark = pytest.mark.offline          # nothing on the wall clock (tests/integration/conftest.py)
 ROOT = Path(__file__).resolve().parents[2]
 STAND = ROOT / "config" / "stands" / "a7v_zm44_kes.yaml"
 

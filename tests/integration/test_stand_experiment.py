@@ -30,6 +30,7 @@ import pytest
 
 from rig.mcap_log import read_log
 
+pytestmark = pytest.mark.offline          # nothing on the wall clock (tests/integration/conftest.py)
 ROOT = Path(__file__).resolve().parents[2]
 CYCLOGRAM = ROOT / "config" / "cyclograms" / "stand_regimes_ab.yaml"
 RIG = [sys.executable, "-m", "rig.cli"]
