@@ -23,6 +23,7 @@ _RETRY_PROPERTY = "host_stall_retry"
 
 def pytest_configure(config):
     _RETRIES.clear()
+    _WALL_CLOCK_RAN.clear()
     config.addinivalue_line("markers", "offline: an integration test that runs nothing against the wall clock "
                                        "(stepped clock, rig simulate, input checks, log tools)")
     config.addinivalue_line("markers", "wall_clock: an integration test not marked offline (set in "
@@ -39,13 +40,19 @@ def host_stall_retry(request):
     return note
 
 
+#: whether the session ran a wall-clock integration test (then the summary says how many retries, 0 too)
+_WALL_CLOCK_RAN: list[bool] = []
+
+
 def pytest_runtest_logreport(report):
     if report.when == "teardown":            # the test's last report: it carries every retry noted
         _RETRIES.extend((report.nodeid, why) for key, why in report.user_properties if key == _RETRY_PROPERTY)
+        if "wall_clock" in report.keywords:
+            _WALL_CLOCK_RAN.append(True)
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
-    if not _RETRIES and not any("integration" in str(a) for a in config.args):
+    if not _RETRIES and not _WALL_CLOCK_RAN:
         return
     terminalreporter.write_line(f"wire runs retried after a host stall: {len(_RETRIES)}")
     for nodeid, why in _RETRIES:
