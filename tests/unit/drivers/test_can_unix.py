@@ -63,6 +63,12 @@ def channel():
     shutil.rmtree(path, ignore_errors=True)
 
 
+def _default_sigint() -> None:
+    """In the child before exec: SIGINT at its default, so that Python turns it into KeyboardInterrupt
+    even when this process ignores it (an ignored SIGINT is inherited, and Python keeps it ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.fixture()
 def spawn():
     """Start Python children by PID; every one is killed at teardown."""
@@ -73,6 +79,7 @@ def spawn():
         proc = subprocess.Popen(
             [sys.executable, *args], cwd=ROOT, env=env, text=True,
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            preexec_fn=_default_sigint,
         )
         procs.append(proc)
         if ready:
