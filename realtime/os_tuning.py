@@ -43,8 +43,8 @@ def loop_cpu(spec: str) -> int | None:
     """The CPU to pin the loop to, from ``rig run --cpu``: ``N`` as given; ``auto`` the highest CPU
     this process may run on when it may run on two or more (the loop then has a CPU to itself: the
     emulator it wakes with every send, the logger and the other helpers run on the rest, and neither
-    preempts nor evicts the loop's caches -- on this two-core machine class work per tick p50 went
-    from ≈ 75 to ≈ 47 µs, p99 from ≈ 220 to ≈ 110 µs); ``none`` no pinning.
+    preempts nor evicts the loop's caches -- on this two-core machine class, with another job loading
+    it, work per tick p50 went from ≈ 75 to ≈ 47 µs, p99 from ≈ 220 to ≈ 110 µs); ``none`` no pinning.
 
     Raises:
         ValueError: ``spec`` is none of these.
