@@ -387,7 +387,9 @@ class WireStand(Stand):
                 return
             if io.error() is not None or time.monotonic() > end:
                 break
-            time.sleep(0.01)
+            # inline, these snapshots are the only reads: a queue of ten datagrams at one a millisecond
+            # must not overflow between them (the frames it refused would be counted as lost)
+            time.sleep(0.002 if self.io_mode == "inline" else 0.01)
         t = self.transport
         missing = []
         err = io.error()
