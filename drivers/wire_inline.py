@@ -44,9 +44,6 @@ log = logging.getLogger("drivers.wire_io")
 MB_REFRESH_S = 0.005
 #: datagrams one drain reads at most (drivers.can_records.RecordIntake.drain, rig_unix's drain_records)
 DRAIN_MAX = 64
-#: a drain this long after the last read [s] may find the socket's queue (ten datagrams, about one a
-#: millisecond) to have refused frames: :meth:`InlineIO.drain` forgets the rolling counters first
-UNREAD_GAP_S = 0.008
 
 
 @njit(cache=True, _nrt=False)
@@ -115,7 +112,6 @@ class InlineIO(ThreadIO):
         #: the receive socket drained by one compiled call (drivers.posix_calls), or -1: drain_records
         self._rx_fd = bus.fileno() if POSIX_CALLS and hasattr(bus, "count_drained") else -1
         self._mb_next = 0.0
-        self._read_at = -np.inf                 # when the socket was last read (time.monotonic)
         self._mb_stamp = np.full(len(self._mb_names), -np.inf)
         self._mb_src = np.array([self.poller.table_names.index(n) for n in self._mb_names], dtype=np.int64)
         self.guard.take_table(*self.poller.table(), self._mb_src[:0], self._mb_v[:0], self._mb_stamp[:0])  # load it
@@ -136,15 +132,9 @@ class InlineIO(ThreadIO):
 
     def drain(self) -> int:
         """Take every frame that has arrived, without waiting (at most :data:`DRAIN_MAX` datagrams);
-        returns the datagrams read.  Outside the tick (set-up, counts): when nobody read for longer than
-        :data:`UNREAD_GAP_S`, the rolling counters are forgotten first -- the frames the full queue
-        refused meanwhile were not lost on the wire, and are not counted as lost."""
+        returns the datagrams read."""
         if self._error is not None:
             return 0
-        now = time.monotonic()
-        if now - self._read_at > UNREAD_GAP_S:
-            self.forget_counters()
-        self._read_at = now
         try:
             if self._rx_fd < 0:
                 n, read = self.bus.drain_records(self.records.buf)
@@ -208,7 +198,7 @@ class InlineIO(ThreadIO):
         """The tick's read in one kernel call (:func:`read_tick`) into the table of :meth:`bind_table`;
         returns the largest finite age [s].  Only with the compiled socket calls (:attr:`compiled`);
         a failed receive is :meth:`error`."""
-        now = self._read_at = time.monotonic()
+        now = time.monotonic()
         taken, mb, worst = read_tick(now, now >= self._mb_next, self._rx_fd if self._error is None else -1,
                                      *self._bound)
         rep = self.records.report
