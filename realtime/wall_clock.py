@@ -35,6 +35,9 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
+from realtime import clock_calls as C
 from rig.errors import RigError
 
 
@@ -125,6 +128,31 @@ class WallClock:
                 self.wall_s = (now - self.t0_ns) * 1e-9
                 return now - deadline
 
+    def state_array(self) -> np.ndarray:
+        """The clock's state for a compiled run of ticks (:mod:`realtime.clock_calls`, indices ``C_*``);
+        :meth:`load_state` takes it back."""
+        a = np.zeros(C.CLOCK_STATE, dtype=np.int64)
+        a[C.C_T0], a[C.C_NEXT_K], a[C.C_LAST_K], a[C.C_NOW_K] = self.t0_ns, self.next_k, self.last_k, self._now_k
+        a[C.C_TICKS], a[C.C_SKIPPED], a[C.C_OVERRUNS], a[C.C_CONSEC] = (self.ticks, self.skipped, self.overruns,
+                                                                        self._consecutive)
+        a[C.C_DT_NS], a[C.C_SPIN_NS] = self.dt_ns, self.spin_ns
+        a[C.C_SKIP], a[C.C_MAX_CONSEC] = int(self.policy.mode == "skip"), self.policy.max_consecutive
+        return a
+
+    def load_state(self, a: np.ndarray, wall_ns: int | None = None) -> None:
+        """Take back the state of :meth:`state_array` after a compiled run (``wall_ns``: the last tick's
+        start since :meth:`start` [ns])."""
+        self.next_k, self.last_k, self._now_k = int(a[C.C_NEXT_K]), int(a[C.C_LAST_K]), int(a[C.C_NOW_K])
+        self.ticks, self.skipped, self.overruns = int(a[C.C_TICKS]), int(a[C.C_SKIPPED]), int(a[C.C_OVERRUNS])
+        self._consecutive = int(a[C.C_CONSEC])
+        if wall_ns is not None:
+            self.wall_s = wall_ns * 1e-9
+
+    def overrun_abort(self) -> OverrunAbort:
+        """The error :meth:`done` raises when the policy's consecutive-overrun limit is reached."""
+        return OverrunAbort(f"{self._consecutive} consecutive ticks overran their deadline "
+                            f"(tick {self.ticks}, t = {self.now:.3f} s)")
+
     def done(self) -> None:
         """Close the tick: its time becomes ``now``; apply the overrun policy and set the next deadline."""
         self.ticks += 1
@@ -136,8 +164,7 @@ class WallClock:
             self.overruns += 1
             self._consecutive += 1
             if self.policy.max_consecutive and self._consecutive >= self.policy.max_consecutive:
-                raise OverrunAbort(f"{self._consecutive} consecutive ticks overran their deadline "
-                                   f"(tick {self.ticks}, t = {self.now:.3f} s)")
+                raise self.overrun_abort()
             if self.policy.mode == "skip":
                 missed = int((now - next_deadline) // self.dt_ns + 1)
                 self.skipped += missed
