@@ -146,6 +146,12 @@ class Stand(ABC):
             raise DriverError(f"not commands of this stand: {sorted(set(commands) - self._command_names)}")
         self._write(t, period, commands)
 
+    def compiled_wire(self, commands: tuple[str, ...]):
+        """This stand's read and write as kernels for a compiled run of ticks (``rig.run_compiled``;
+        ``commands``: the loop's command names in its vector's order), or None: the loop calls
+        :meth:`read` and :meth:`write` (the default)."""
+        return None
+
     def safe_state(self) -> None:
         """Apply the safe state now (any state but UNCONFIGURED)."""
         if self.state is not Lifecycle.UNCONFIGURED:

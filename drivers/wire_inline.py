@@ -204,8 +204,8 @@ class InlineIO(ThreadIO):
         rep = self.records.report
         if rep[D_READ]:
             self.bus.count_drained(int(rep[D_RECORDS]), int(rep[D_BAD]))
-            if rep[D_ERRNO] or rep[D_MARKED]:
-                self._settle_drain(now)
+        if rep[D_ERRNO] or rep[D_MARKED]:       # (a receive can fail before it read anything)
+            self._settle_drain(now)
         if mb >= 0:
             self._mb_next = now + MB_REFRESH_S  # (not taken while the poller writes it: the next tick)
             if mb > 0:

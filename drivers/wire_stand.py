@@ -129,6 +129,7 @@ from drivers.can_plan import PACK_OK, CanPlan
 from drivers.can_records import RECORD_SIZE, pack_records, pack_send
 from drivers.posix_calls import AVAILABLE as POSIX_CALLS
 from drivers.modbus_map import RegisterMap
+from drivers.wire_compiled import CompiledWire
 from drivers.wire_inline import InlineIO
 from drivers.wire_io import FrameIntake, ThreadIO, WireIO
 from drivers.signals import SignalSpec, SignalTable
@@ -461,6 +462,13 @@ class WireStand(Stand):
         self._tx_counter.clear()
         self._tx_counters[:] = 0
         self._worst_age = 0.0
+
+    def compiled_wire(self, commands: tuple[str, ...]) -> CompiledWire | None:
+        """The tick's read and write as kernels (:mod:`drivers.wire_compiled`) where both are compiled
+        (``rig_unix``, ``io="inline"``), else None."""
+        if not (self._inline_compiled and self._tx_fds):
+            return None
+        return CompiledWire(self, tuple(commands))
 
     def helper_pids(self) -> list[int]:
         """PIDs of helper processes this stand started (the wire I/O process), for CPU placement."""
