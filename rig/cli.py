@@ -300,6 +300,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "CPU when there are two or more")
     ru.add_argument("--fifo", type=int, default=0, metavar="PRIO",
                     help="SCHED_FIFO at this priority and locked memory (when permitted; default off)")
+    ru.add_argument("--tick", choices=("compiled", "python"), default="compiled",
+                    help="wall clock: run the ticks in one compiled loop that returns to Python only for "
+                         "events (default), or tick by tick in Python (the reference; also where a stand "
+                         "or its supervisor has no kernels)")
     ru.add_argument("--live", nargs="?", const="rrd", metavar="URL",
                     help="decimated live traces to rerun: a headless LOG.rrd beside the log (default), "
                          "or a viewer's gRPC URL (e.g. rerun+http://127.0.0.1:9876/proxy)")

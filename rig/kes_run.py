@@ -137,7 +137,7 @@ def run_kes_command(args) -> RunResult:
     md = {"provenance": provenance(files), "run": {"kind": "kes"}}
     latch = Latch(args.stand, cfg.stand)
     latch.check()                             # a safe stop nobody acknowledged: exit 3 before anything starts
-    rt = dict(overrun=overrun, cpu=args.cpu, fifo_priority=args.fifo)
+    rt = dict(overrun=overrun, cpu=args.cpu, fifo_priority=args.fifo, compiled=getattr(args, "tick", "compiled") == "compiled")
     if args.stand == "emulated":
         with emulator_process(stand_path, specs) as emu:
             md["run"] = {"stand": f"emulated KES stand (pid {emu['pid']})", "kind": "kes"}

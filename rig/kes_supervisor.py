@@ -80,10 +80,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from drivers.stand import Measurements
 from models.kes_stand_params import RPM, KesStandConfig, supervisor_limits
 from rig import kes_supervisor_kernel as K
+from rig.run_compiled import run_ticks_body
 from rig.supervisor import LEVELS, LimitSupervisor, Transition
 
 __all__ = ["KesSupervisor", "KesRow", "DEFAULT_ROWS", "limit_table", "LEVELS", "Transition", "SLOW_SIGNALS",
@@ -246,6 +248,16 @@ class KesSupervisor(LimitSupervisor):
         return K.evaluate(m.table.values, m.age_s, t, self.dt, self.sig, self.watched, self.age_lim, self.par,
                           self.state, self.q, self.src, self.thr, self.hyst, self.persist, self.level, self.count)
 
+    def compiled(self, commands: tuple[str, ...]):
+        cap_row, cap_cmd, cap_val = self._cap_arrays(commands)
+        brake = np.array([rule == "brake_power" for i, r in enumerate(self.rows) for c, rule in r.caps
+                          if c in commands], dtype=np.bool_)
+        args = ((self.dt, self.sig, self.watched, self.age_lim, self.par, self.state, self.q, self.src, self.thr,
+                 self.hyst, self.persist, self.level, self.count), cap_val, brake, self.q, K.Q["kes/speed"],
+                self.m_max, self.p_brake)
+        return _run_ticks, (True, np.zeros(0, dtype=np.int64), np.zeros(0), self.level, args, cap_row, cap_cmd,
+                            cap_val)
+
     def _values(self, i: int, old: int, new: int) -> dict[str, float]:
         r = self.rows[i]
         values = {r.quantity: float(self.q[K.Q[r.quantity]]), "threshold": float(self.thr[i, max(new, old) - 1]),
@@ -260,3 +272,23 @@ class KesSupervisor(LimitSupervisor):
             return 0.0
         w = float(self.q[K.Q["kes/speed"]])                   # "brake_power": this tick's measured speed
         return self.m_max if not w > self.p_brake / self.m_max else self.p_brake / w
+
+
+@njit(cache=True, error_model="numpy")
+def _supervise(x, age, cmd, t, args):
+    """The kernel, then the brake caps of this tick (``_cap_value("brake_power")``: the measured speed)."""
+    kargs, cap_val, brake, q, i_speed, m_max, p_brake = args
+    r = K.evaluate(x, age, t, *kargs)
+    w = q[i_speed]
+    cap = m_max if not w > p_brake / m_max else p_brake / w
+    for j in range(cap_val.shape[0]):
+        if brake[j]:
+            cap_val[j] = cap
+    return r
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _run_ticks(clk, dt, rd, wr, hb, wacc, wfacc, sup, stp, ring, row, cmd, out, r_int, max_ticks):
+    """:func:`rig.run_compiled.run_ticks_body` with the KES supervisor's kernel."""
+    return run_ticks_body(_supervise, clk, dt, rd, wr, hb, wacc, wfacc, sup, stp, ring, row, cmd, out, r_int,
+                          max_ticks)

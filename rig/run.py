@@ -50,6 +50,7 @@ from realtime.wall_clock import OverrunAbort, OverrunPolicy, WallClock
 from rig.cyclogram import Cyclogram, Step
 from rig.log_process import ChannelSpec, LogProcess
 from rig.envelope import check_envelope
+from rig.run_compiled import CompiledTicks
 from rig.safe_stop import SAFE_SPEED_RPM, SAFE_WAIT_MAX_S, Trip, wait_speeds
 from rig.supervisor import LEVELS, Supervisor
 
@@ -165,7 +166,7 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
                   fifo_priority: int = 0, rt_helpers: tuple[int, ...] = (), coupling=None,
                   stand_config=None, safe_wait_max_s: float = SAFE_WAIT_MAX_S,
                   stop_at_s: float | None = None, log_precision: str | None = None,
-                  safe_policy=None) -> RunResult:
+                  safe_policy=None, compiled: bool = True) -> RunResult:
     """Run ``cyc`` on a configured (INACTIVE) ``stand``; the log goes to ``out`` (None: no log, for the
     fault campaign's cases, whose results are the supervisor's transitions).
 
@@ -187,7 +188,9 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
     within the brake's rating) is an object whose ``commands(m, dt)`` gives, every tick of that wait,
     safe-state commands to apply (:meth:`drivers.stand.Stand.hold_safe`) and whose ``reason`` says
     what it does.  ``stop_at_s`` ends the run at that run time (step end "stopped"; the fault
-    campaign's horizon).
+    campaign's horizon).  With ``compiled`` (the default) a wall-clock run whose stand and supervisor
+    have kernels runs its ticks in one (:mod:`rig.run_compiled`); otherwise, and with
+    ``compiled=False``, the tick below runs in Python.
     """
     if stand_config is not None:
         check_envelope(cyc, stand_config)
@@ -220,18 +223,20 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
         md["run"]["t_axis"] = T_AXIS_DEADLINES
     if coupling is not None:
         md["bus_in_the_loop"] = coupling.metadata()
+    row = np.zeros(width)
+    ck = WallClock(dt, overrun, spin_us=SPIN_US if fifo_priority > 0 else 0.0) if clock == "wall" else SteppedClock(dt)
+    fast = CompiledTicks.for_run(stand, safety, ck, cmds, dt, row, coupling) if compiled else None
+    md["run"]["tick"] = "compiled (rig/run_compiled.py)" if fast is not None else "python"
     log = (LogProcess(out, specs, width, md, live=live, precision=log_precision).start() if out is not None
            else _NoLog())
     commands = {name: 0.0 for name in cmds}
     if "a7v/displacement_setpoint" in commands:
         commands["a7v/displacement_setpoint"] = 1.0
     commands.update(cyc.initial)
-    row = np.zeros(width)
     coupled = row[n_timing:]
-    # sleep then spin only where SCHED_FIFO makes the wake-up prompt; elsewhere the scheduler decides
-    # when the loop runs again anyway, and sleeping to the deadline (1 µs timer slack) saves the spin
-    spin_us = SPIN_US if fifo_priority > 0 else 0.0
-    ck = WallClock(dt, overrun, spin_us=spin_us) if clock == "wall" else SteppedClock(dt)
+    # (the wall clock sleeps then spins only where SCHED_FIFO makes the wake-up prompt; elsewhere the
+    # scheduler decides when the loop runs again anyway, and sleeping to the deadline, 1 µs timer slack,
+    # saves the spin)
     res = RunResult(Path(out) if out is not None else None, True, "completed", 0, 0.0, 0.0)
     _warm_up_kernels(width)
     tuning = None
@@ -247,6 +252,8 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
                       rt_helpers=[*wire_io, *rt_helpers])
         log.event(0.0, "os_tuning", ", ".join(tuning.applied) or "none",
                   {k: 1.0 for k in tuning.skipped} if tuning.skipped else None)
+    if fast is not None:
+        fast.load(log)                        # from the cache (or compiled) now, not in the first tick
     wall0 = time.perf_counter()
     try:
         stand.activate()
@@ -260,6 +267,8 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
             if coupling is not None:
                 coupling.step_start(step, t_start, commands)
             end = "duration" if st.limit == 0 and st.cond is None else None
+            if end is None and fast is not None:
+                end = fast.run_step(st, commands, res, progress, stop_at_s)
             while end is None:
                 k, elapsed = ck.next_tick, ck.elapsed      # the tick's time k dt, elapsed dt after the last one
                 st.before_tick(commands, k)

@@ -129,7 +129,8 @@ def run_command(args) -> RunResult:
                 res = run_cyclogram(stand, cyc, args.out, clock="wall", safety=safety, metadata=md, live=live,
                                     overrun=overrun, cpu=args.cpu, fifo_priority=args.fifo,
                                     rt_helpers=(int(emu["pid"]),), coupling=coupling, stand_config=cfg,
-                                    safe_wait_max_s=args.safe_wait, progress=getattr(args, 'console', None), log_precision=args.log_precision)
+                                    safe_wait_max_s=args.safe_wait, progress=getattr(args, 'console', None),
+                                    log_precision=args.log_precision, compiled=_compiled(args))
         return _latched(latch, res)
     md["run"] = {"stand": f"lab ({args.can_interface}:{args.can_channel})"}
     stand = WireStand(cfg, codec, rmap, can_interface=args.can_interface, can_channel=args.can_channel)
@@ -138,8 +139,13 @@ def run_command(args) -> RunResult:
         res = run_cyclogram(stand, cyc, args.out, clock="wall", safety=safety, metadata=md, live=live,
                             overrun=overrun, cpu=args.cpu, fifo_priority=args.fifo, coupling=coupling,
                             stand_config=cfg, safe_wait_max_s=args.safe_wait, progress=getattr(args, 'console', None),
-                            log_precision=args.log_precision)
+                            log_precision=args.log_precision, compiled=_compiled(args))
     return _latched(latch, res)
+
+
+def _compiled(args) -> bool:
+    """``rig run --tick``: the compiled loop (default) or the Python tick."""
+    return getattr(args, "tick", "compiled") == "compiled"
 
 
 def _supervisor(cfg, stand, watched: tuple[str, ...], args) -> Supervisor:

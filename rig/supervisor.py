@@ -31,17 +31,18 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from drivers.stand import Measurements
 from models.stand_params import StandConfig
 from rig import supervisor_kernel as K
-from rig.supervisor_kernel import CHANGED
+from rig.supervisor_kernel import CHANGED, LEVELS
+from rig.run_compiled import run_ticks_body
 from rig.safe_stop import Trip
 
 __all__ = ["Supervisor", "Row", "DEFAULT_ROWS", "limit_table", "LEVELS"]
 
 RPM = math.pi / 30.0
-LEVELS = ("ok", "warn", "derate", "safe stop")
 #: slow measurements (Modbus) and their oldest accepted age [s]: the e-stop and guard inputs, the drive
 SLOW_SIGNALS = ("em/current", "io/estop", "io/guard_closed")
 SLOW_AGE_S = 1.0
@@ -214,8 +215,12 @@ class LimitSupervisor:
     # ------------------------------------------------------------------ per tick
     def check(self, m: Measurements, t: float, commands: dict[str, float]) -> list[Transition]:
         """Evaluate the table on this tick's measurements; return the level changes (usually none)."""
+        return self.settle(self._evaluate(m, t, commands), m)
+
+    def settle(self, r: int, m: Measurements) -> list[Transition]:
+        """After the kernel's evaluation returned ``r`` (the highest level, ``| CHANGED`` when a level
+        changed) on the measurements ``m``: the level changes since the last call."""
         self._m = m
-        r = self._evaluate(m, t, commands)
         self.top = r & (CHANGED - 1)
         if not r & CHANGED:
             return []
@@ -234,6 +239,18 @@ class LimitSupervisor:
             values = {"age_s": float(m.age_s[self.watched[k]]), "limit_s": float(self.age_lim[k])}
             return Transition(f"{r.name}: {stalest}", old, new, values)
         return Transition(f"{r.name} [{r.quantity}]", old, new, self._values(i, old, new))
+
+    def compiled(self, commands: tuple[str, ...]):
+        """``(kernel, sup)`` for a compiled run of ticks (:mod:`rig.run_compiled`; ``commands``: the loop's
+        command names in its vector's order), or None (the default): the loop calls :meth:`check`."""
+        return None
+
+    def _cap_arrays(self, commands: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`apply_caps` as arrays (row, command index, cap) where every cap is a constant."""
+        idx = {n: i for i, n in enumerate(commands)}
+        rows = [(i, idx[c], self._cap_value(rule)) for i, r in enumerate(self.rows) for c, rule in r.caps if c in idx]
+        return (np.array([a for a, _, _ in rows], dtype=np.int64), np.array([b for _, b, _ in rows], dtype=np.int64),
+                np.array([v for _, _, v in rows], dtype=float))
 
     def caps(self) -> dict[str, float]:
         """The command caps of every row at the derate level (or above): command -> highest allowed value."""
@@ -322,12 +339,18 @@ class Supervisor(LimitSupervisor):
 
     # ------------------------------------------------------------------ per tick
     def _evaluate(self, m: Measurements, t: float, commands: dict[str, float]) -> int:
-        self.cmd[0] = commands.get("valve/relief_active", 0.0)
-        self.cmd[1] = commands.get("valve/relief_setpoint", 0.0)
-        self.cmd[2] = commands.get("valve/px10_reverse", 0.0)
+        for j, name in enumerate(_KERNEL_COMMANDS):
+            self.cmd[j] = commands.get(name, 0.0)
         return K.evaluate(m.table.values, m.age_s, self.cmd, t, self.dt, self.sig, self.watched, self.age_lim,
                           self.par, self.state, self.q, self.src, self.thr, self.hyst, self.persist, self.level,
                           self.count)
+
+    def compiled(self, commands: tuple[str, ...]):
+        idx = {n: i for i, n in enumerate(commands)}
+        cmd_idx = np.array([idx.get(n, -1) for n in _KERNEL_COMMANDS], dtype=np.int64)
+        args = (self.dt, self.sig, self.watched, self.age_lim, self.par, self.state, self.q, self.src, self.thr,
+                self.hyst, self.persist, self.level, self.count)
+        return _run_ticks, (True, cmd_idx, self.cmd, self.level, args, *self._cap_arrays(commands))
 
     def _values(self, i: int, old: int, new: int) -> dict[str, float]:
         r = self.rows[i]
@@ -336,3 +359,19 @@ class Supervisor(LimitSupervisor):
 
     def _cap_value(self, rule: str) -> float:
         return self._cap_values[rule]
+
+
+#: the commands the kernel judges (``cmd`` of rig.supervisor_kernel.evaluate), 0 where the stand has none
+_KERNEL_COMMANDS = ("valve/relief_active", "valve/relief_setpoint", "valve/px10_reverse")
+
+
+@njit(cache=True, error_model="numpy")
+def _supervise(x, age, cmd, t, args):
+    return K.evaluate(x, age, cmd, t, *args)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _run_ticks(clk, dt, rd, wr, hb, wacc, wfacc, sup, stp, ring, row, cmd, out, r_int, max_ticks):
+    """:func:`rig.run_compiled.run_ticks_body` with this supervisor's kernel."""
+    return run_ticks_body(_supervise, clk, dt, rd, wr, hb, wacc, wfacc, sup, stp, ring, row, cmd, out, r_int,
+                          max_ticks)

@@ -30,6 +30,8 @@ from numba import njit
 
 #: added to :func:`step_levels`' (and so :func:`evaluate`'s) highest level when a row's level changed
 CHANGED = 4
+#: the names of the levels 0-3
+LEVELS = ("ok", "warn", "derate", "safe stop")
 
 __all__ = ["CHANGED", "QUANTITIES", "Q", "N_Q", "SIG", "N_SIG", "P", "N_P", "N_STATE", "evaluate", "step_levels"]
 
