@@ -116,16 +116,25 @@ class TreeSampler:
         return out
 
 
-def cyclictest_late_per_min(text: str, minutes: float) -> dict:
-    """Cycles later than 1 ms per minute, from cyclictest's histogram (-h) output."""
-    late = 0
+def cyclictest_late_per_min(text: str, minutes: float, hist_us: int = 2000) -> dict:
+    """Cycles later than 1 ms per minute, from cyclictest's histogram (``-h hist_us``) output."""
+    late = missed = cycles = 0
     for line in text.splitlines():
         m = re.match(r"^(\d+)\s+(\d+)", line)
-        if m and int(m.group(1)) >= 1000:
-            late += int(m.group(2))
+        if m:
+            cycles += int(m.group(2))
+            if int(m.group(1)) >= 1000:
+                late += int(m.group(2))
+                missed += int(m.group(2)) * (int(m.group(1)) // 1000)
     over = re.search(r"# Histogram Overflows: (\d+)", text)
     late += int(over.group(1)) if over else 0
+    cycles += int(over.group(1)) if over else 0
+    missed += int(over.group(1)) * (hist_us // 1000) if over else 0   # beyond the histogram: at least that
     mx = re.search(r"# Max Latencies: (\d+)", text)
     avg = re.search(r"# Avg Latencies: (\d+)", text)
-    return {"late_per_min": late / minutes, "max_us": int(mx.group(1)) if mx else None,
+    # after a stall cyclictest skips the intervals it missed (a 50 ms SIGSTOP shows as one late cycle and
+    # 50 fewer cycles), as the loop's --overrun skip does: a cycle L late skipped floor(L / 1 ms) -- the
+    # deadlines the host alone made a 1 kHz loop skip, as a fraction of the cycles
+    return {"late_per_min": late / minutes, "skipped_fraction": missed / max(cycles + missed, 1),
+            "max_us": int(mx.group(1)) if mx else None,
             "avg_us": int(avg.group(1)) if avg else None}

@@ -57,7 +57,7 @@ def test_bench_the_emulated_rig_without_sched_fifo(tmp_path):
     cyc.write_text(SOAK.read_text().replace("for 298 s", f"for {max(5.0, DURATION_S - 2):g} s"))
     out = tmp_path / "soak.mcap"
     env = dict(os.environ, RERUN_DISABLE_ANALYTICS="1")
-    ct = subprocess.Popen(["cyclictest", "-i", "1000", "-D", str(int(DURATION_S)), "-m", "-q", "-h", "2000"],
+    ct = subprocess.Popen(["cyclictest", "-i", "1000", "-D", str(int(DURATION_S)), "-m", "-q", "-h", "50000"],
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     run = subprocess.Popen([sys.executable, "-m", "rig.cli", "run", str(cyc), "--stand", "emulated", "--live",
                             "--stand-config", str(ROOT / "config" / "stands" / "a7v_zm44_kes.yaml"),
@@ -73,7 +73,7 @@ def test_bench_the_emulated_rig_without_sched_fifo(tmp_path):
         ct_out, _ = ct.communicate(timeout=DURATION_S + 60)
     assert out.exists(), console
     ours = log_figures(out)
-    ref = cyclictest_late_per_min(ct_out, DURATION_S / 60)
+    ref = cyclictest_late_per_min(ct_out, DURATION_S / 60, hist_us=50000)
     cpu = sampler.shares()
     rrd = out.with_suffix(".rrd")
     res = {"loop": ours, "cpu_cores": cpu, "cyclictest": ref,
@@ -86,7 +86,8 @@ def test_bench_the_emulated_rig_without_sched_fifo(tmp_path):
     (OUT / "rig.json").write_text(json.dumps(res, indent=1))
     print(f"\nemulated rig, {ours['minutes']:.1f} min, no SCHED_FIFO: work per tick p50 {ours['work_us']['p50']:.0f} us, "
           f"p99 {ours['work_us']['p99']:.0f} us; CPU " + ", ".join(f"{k} {v:.2f}" for k, v in cpu.items())
-          + f" core; skipped {100 * ours['skipped_fraction']:.2f} % of deadlines; late ticks "
+          + f" core; skipped {100 * ours['skipped_fraction']:.2f} % of deadlines (cyclictest's cycles as late "
+          f"would skip {100 * ref['skipped_fraction']:.2f} %); late ticks "
           f"{ours['late_ticks_per_min']:.0f}/min vs cyclictest {ref['late_per_min']:.0f}/min (same minutes) -> "
           f"{res['ratio_late_per_min']:.2f}; live traces {res['live_trace_mb_per_min'] or 0:.1f} MB/min; "
           f"console {res['console_lines']} lines")
