@@ -3,9 +3,10 @@
 ::
 
     .venv/bin/python tests/bench/tick_parts.py run config/cyclograms/stand_soak.yaml --stand emulated \\
-        --live --stand-config config/stands/a7v_zm44_kes.yaml --quiet --out /tmp/soak.mcap
+        --tick python --live --stand-config config/stands/a7v_zm44_kes.yaml --quiet --out /tmp/soak.mcap
 
-Any ``rig`` command line works; at the end the p50 / p90 / p99 of each part over the last two thirds of
+Any ``rig`` command line works (with ``--tick python``: the compiled loop, the default, calls none of
+these methods); at the end the p50 / p90 / p99 of each part over the last two thirds of
 the run go to stderr.  The timers wrap the methods from outside (nothing in the package changes) and
 cost about 0.3 µs each, so the parts add up to a little more than ``timing/work_us`` of the same run.
 """
