@@ -94,7 +94,7 @@ P_ROW = "EM power"
 
 def _trip_run(tmp_path, tick: str) -> list[dict]:
     out = tmp_path / f"bias_{tick}.mcap"
-    res = _rig("run", str(SMOKE), "--stand", "emulated", "--fault", BIAS, "--out", str(out), "--safe-wait", "5",
+    res = _rig("run", str(SMOKE), "--stand", "emulated", "--fault", BIAS, "--out", str(out), "--safe-wait", "1",
                "--tick", tick, "--quiet", check=False)
     assert res.returncode == 1, res.stdout + res.stderr
     _rig("reset", "--ack", "test: both ticks stop safe on the biased torque sensor")
