@@ -73,7 +73,9 @@ class Driver:
     """Ticks a stand like the loop does: ``read(t, period)``, then ``write`` when active.
 
     Wire stands are ticked by a thread every ~2 ms of wall time; the model is
-    stepped 1 ms per tick inside :meth:`until` / :meth:`hold` (model time).
+    stepped 1 ms per tick inside :meth:`until` / :meth:`hold` (model time).  A stand is used from one
+    thread at a time (the loop's): the test's own calls that read the wire (activate, deactivate,
+    readback, stats, stale) wait for the tick in progress, as the loop's steps would.
     """
 
     DT = 1e-3
@@ -85,23 +87,37 @@ class Driver:
         self.history: list[tuple[float, dict[str, float], dict[str, float]]] = []
         self.error: BaseException | None = None
         self._lock = threading.Lock()
+        self._stand_lock = threading.RLock()
         self._stop = threading.Event()
         self._t = 0.0
+        for name in ("activate", "deactivate", "readback", "stats", "stale"):
+            if hasattr(stand, name):
+                self._serialise(name)
         self._tick(self.DT)
         if realtime:
             self._thread = threading.Thread(target=self._loop, daemon=True)
             self._thread.start()
 
+    def _serialise(self, name: str) -> None:
+        inner = getattr(self.stand, name)
+
+        def one_at_a_time(*args, **kwargs):
+            with self._stand_lock:
+                return inner(*args, **kwargs)
+
+        setattr(self.stand, name, one_at_a_time)
+
     def _tick(self, period: float) -> None:
-        self._t += period
-        m = self.stand.read(self._t, period)
-        values = dict(zip(m.table.names, m.table.values.tolist()))
-        ages = dict(zip(m.table.names, m.age_s.tolist()))
-        with self._lock:
-            self.history.append((self._t, values, ages))
-            cmds = dict(self.commands)
-        if self.writing and self.stand.state is Lifecycle.ACTIVE:
-            self.stand.write(self._t, period, cmds)
+        with self._stand_lock:
+            self._t += period
+            m = self.stand.read(self._t, period)
+            values = dict(zip(m.table.names, m.table.values.tolist()))
+            ages = dict(zip(m.table.names, m.age_s.tolist()))
+            with self._lock:
+                self.history.append((self._t, values, ages))
+                cmds = dict(self.commands)
+            if self.writing and self.stand.state is Lifecycle.ACTIVE:
+                self.stand.write(self._t, period, cmds)
 
     def _loop(self) -> None:
         last = time.monotonic()
