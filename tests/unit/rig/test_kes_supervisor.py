@@ -480,7 +480,7 @@ def test_end_to_end_brake_failure_coasts(cfg):
 
 
 def test_the_readme_table_is_the_kes_limit_table(cfg):
-    readme = (Path(__file__).resolve().parents[3] / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[3] / "docs" / "safety.md").read_text()
     for r in limit_table(cfg):
         line = "| " + " | ".join(v.replace("|", "/") for v in r.values()) + " |"
         assert line in readme, f"README's KES limit table is out of date: {line}"

@@ -202,7 +202,7 @@ def test_plausibility_accepts_the_flow_balance_and_stops_a_biased_sensor(sup):
 def test_the_readme_table_is_the_limit_table():
     from rig.supervisor import limit_table
 
-    readme = (STAND.parents[2] / "README.md").read_text()
+    readme = (STAND.parents[2] / "docs" / "safety.md").read_text()
     rows = limit_table(load_stand(STAND))
     for r in rows:
         line = "| " + " | ".join(v.replace("|", "/") for v in r.values()) + " |"
