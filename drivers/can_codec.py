@@ -11,7 +11,7 @@ A ``signal:`` comment names the canonical signal; a ``counter:`` comment marks
 the frame's rolling counter, which :meth:`CanCodec.encode` takes and
 :meth:`CanCodec.decode` returns separately from the values.  The DBC unit of
 a signal ("rpm", "bar", "mm", "Nm", "degC", "-") is converted to the SI unit
-of the signal table by rig.units, so callers only see SI (rad/s, Pa, m, N·m,
+of the signal table by foundation.units, so callers only see SI (rad/s, Pa, m, N·m,
 K).  Canonical names that are not in the signal table (stand status, fault
 flags, the test harness) must be dimensionless.
 
@@ -39,8 +39,8 @@ import can
 import cantools
 
 from drivers.signals import A7V_ZM44_KES_SIGNALS, SignalSpec
-from rig.errors import ConfigError, DriverError
-from rig.units import accepted_units, normalize_unit, to_si
+from foundation.errors import ConfigError, DriverError
+from foundation.units import accepted_units, normalize_unit, to_si
 
 __all__ = ["CanCodec", "CanSignal", "DecodeError"]
 

@@ -79,7 +79,7 @@ def kes_codec(path: str | Path | None = None):
         path: The DBC file; default ``config/can/kes.dbc``.
 
     Raises:
-        rig.errors.ConfigError: Not a valid DBC, or the KES contract (:data:`KES_CAN_SIGNALS`) is not met.
+        foundation.errors.ConfigError: Not a valid DBC, or the KES contract (:data:`KES_CAN_SIGNALS`) is not met.
     """
     from drivers.can_codec import CanCodec
 
@@ -93,7 +93,7 @@ def load_kes_register_map(path: str | Path | None = None):
         path: The YAML file; default ``config/modbus/kes.yaml``.
 
     Raises:
-        rig.errors.ConfigError: Naming the file, line and field (see :func:`drivers.modbus_map.load_register_map`).
+        foundation.errors.ConfigError: Naming the file, line and field (see :func:`drivers.modbus_map.load_register_map`).
     """
     from drivers.modbus_map import load_register_map
 

@@ -15,7 +15,7 @@ Conventions (also written in the YAML file):
   (``big``: high word first).  Registers are converted by pymodbus' own
   ``ModbusTcpClient.convert_to_registers`` / ``convert_from_registers``.
 * engineering value = raw * scale + offset, in ``unit``; SI conversion goes
-  through :mod:`rig.units`, SI units come from :mod:`drivers.signals` (or the
+  through :mod:`foundation.units`, SI units come from :mod:`drivers.signals` (or the
   entry's ``si_unit`` for signals that exist only on Modbus).
 
 >>> m = load_register_map("config/modbus/a7v_zm44_kes.yaml")  # doctest: +SKIP
@@ -35,9 +35,9 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, Strict, StringCo
 from pymodbus.client import ModbusTcpClient
 
 from drivers.signals import A7V_ZM44_KES_SIGNALS, SignalSpec
-from rig.config_loader import format_path, load_model, load_yaml
-from rig.errors import ConfigError
-from rig.units import from_si, normalize_unit, to_si
+from foundation.config_loader import format_path, load_model, load_yaml
+from foundation.errors import ConfigError
+from foundation.units import from_si, normalize_unit, to_si
 
 __all__ = ["TABLES", "Conventions", "Transport", "RegisterEntry", "Device", "RegisterMap",
            "MappedSignal", "load_register_map", "check_register_map"]
@@ -419,7 +419,7 @@ def load_register_map(path: str | PathLike[str], *, required: Sequence[str] = ST
 
     Raises:
         ConfigError: Naming the file, the line and the field: any schema error
-            (via :func:`rig.config_loader.load_model`), the first cross-check
+            (via :func:`foundation.config_loader.load_model`), the first cross-check
             failure (further ones are listed in the hint), or a signal of
             ``required`` without a register.
     """

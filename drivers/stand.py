@@ -8,7 +8,7 @@ Lifecycle (in the spirit of ros2_control's hardware interfaces)::
 
 * UNCONFIGURED: nothing is open.
 * INACTIVE: communication is up; :meth:`Stand.read` returns measurements;
-  :meth:`Stand.write` refuses commands (:class:`~rig.errors.DriverError`).
+  :meth:`Stand.write` refuses commands (:class:`~foundation.errors.DriverError`).
 * ACTIVE: power enabled; commands are accepted.  :meth:`Stand.deactivate`
   puts the stand in its safe state first.
 
@@ -35,7 +35,7 @@ from typing import Mapping
 import numpy as np
 
 from drivers.signals import SignalSpec, SignalTable
-from rig.errors import DriverError
+from foundation.errors import DriverError
 
 
 class Lifecycle(enum.Enum):

@@ -75,7 +75,7 @@ from numba import njit
 from drivers.can_codec import CanCodec, DecodeError
 from drivers.modbus_map import RegisterMap
 from drivers.modbus_poller import ModbusPoller
-from rig.units import to_si
+from foundation.units import to_si
 
 __all__ = ["FrameIntake", "ThreadIO", "WireIO", "INTAKE_COUNTERS", "RangeGuard", "WarnLimiter",
            "WARN_INTERVAL_S"]

@@ -75,7 +75,7 @@ from drivers.modbus_map import RegisterMap
 from drivers.wire_inline import copy_pair
 from drivers.wire_io import INTAKE_COUNTERS
 
-from rig.analytics import ANALYTICS_OFF_ENV, disable_usage_analytics  # noqa: E402,F401  (re-exported)
+from foundation.analytics import ANALYTICS_OFF_ENV, disable_usage_analytics  # noqa: E402,F401  (re-exported)
 
 #: interfaces whose receive filters python-can applies in software: the child reads them unfiltered
 UNFILTERED_INTERFACES = ("rig_unix",)

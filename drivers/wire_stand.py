@@ -135,7 +135,7 @@ from drivers.wire_io import FrameIntake, ThreadIO, WireIO
 from drivers.signals import SignalSpec, SignalTable
 from drivers.stand import Lifecycle, Measurements, Stand
 from models.stand_params import StandConfig
-from rig.errors import ConfigError, DriverError
+from foundation.errors import ConfigError, DriverError
 
 __all__ = ["WireStand", "CAN_COMMANDS", "MODBUS_COMMANDS", "PROCESS_IO_INTERFACES", "INLINE_IO_INTERFACES"]
 

@@ -1,4 +1,4 @@
 """models package."""
-from models.numba_cache import configure as _configure_numba_cache
+from foundation.numba_cache import configure as _configure_numba_cache
 
 _configure_numba_cache()

@@ -183,7 +183,7 @@ class BusConfig(_Strict):
 
     @model_validator(mode="after")
     def _consistent(self):
-        # each message starts with the field it is reported at (rig/config_loader.py)
+        # each message starts with the field it is reported at (foundation/config_loader.py)
         if self.hst.working_pressure_bar > self.hst.max_pressure_bar:
             raise ValueError("hst.working_pressure_bar must not exceed hst.max_pressure_bar "
                              f"({self.hst.max_pressure_bar:g} bar)")
@@ -283,8 +283,8 @@ def load_bus_config(path) -> BusConfig:
 
     import pydantic
 
-    from rig.config_loader import error_from_validation, load_model, load_yaml
-    from rig.errors import ConfigError
+    from foundation.config_loader import error_from_validation, load_model, load_yaml
+    from foundation.errors import ConfigError
 
     data, lines = load_yaml(path)
     try:

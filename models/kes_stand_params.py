@@ -165,7 +165,7 @@ class KesStandConfig(_Strict):
 
     @model_validator(mode="after")
     def _consistent(self):
-        # each message starts with the field it is reported at (rig/config_loader.py)
+        # each message starts with the field it is reported at (foundation/config_loader.py)
         r, v, b, vib, lo = self.rotor, self.vacuum, self.bearings, self.vibration, self.losses
         if r.overspeed_trip_rpm <= r.max_speed_rpm:
             raise ValueError(f"rotor.overspeed_trip_rpm must be above rotor.max_speed_rpm ({r.max_speed_rpm:g} rpm)")
@@ -297,10 +297,10 @@ def load_kes_stand_config(path: str | Path) -> KesStandConfig:
         The validated config.
 
     Raises:
-        rig.errors.ConfigError: Unreadable file, YAML error, unknown key, wrong
+        foundation.errors.ConfigError: Unreadable file, YAML error, unknown key, wrong
             type, value out of range or an inconsistent pair of values; the
             message names the file, the line and the dotted field.
     """
-    from rig.config_loader import load_model
+    from foundation.config_loader import load_model
 
     return load_model(path, KesStandConfig)

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from realtime import clock_calls as C
-from rig.errors import RigError
+from foundation.errors import RigError
 
 
 class OverrunAbort(RigError):

@@ -76,10 +76,10 @@ from models.stand_a7v import em_sync_speed
 from models.stand_params import StandConfig
 from models.stand_params import to_vector as stand_vector
 from rig.bus_scenario import Acceleration, AngularSpeed, OnOff, Speed, _Strict, _resolve
-from rig.config_loader import format_path, load_model, load_yaml
+from foundation.config_loader import format_path, load_model, load_yaml
 from rig.cyclogram import Cyclogram, Step
-from rig.errors import ConfigError
-from rig.units import parse_quantity
+from foundation.errors import ConfigError
+from foundation.units import parse_quantity
 
 __all__ = ["SECTION", "BusHilSpec", "BusCoupling", "load_bus_hil", "has_bus_in_the_loop", "Scales"]
 

@@ -46,8 +46,8 @@ driver of ``models/bus_driveline.driver_demand`` and ``mode`` applies to the
 whole cycle (default ``auto``).
 
 Quantities are written with units (``40 km/h``, ``1.0 m/s^2``, ``7000 rpm``,
-``10 ms``; :mod:`rig.units`); plain numbers are SI.  Every error is a
-:class:`~rig.errors.ConfigError` ``file:line: field: message`` (exit code 2).
+``10 ms``; :mod:`foundation.units`); plain numbers are SI.  Every error is a
+:class:`~foundation.errors.ConfigError` ``file:line: field: message`` (exit code 2).
 """
 from __future__ import annotations
 
@@ -61,9 +61,9 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_valida
 
 from drivers.signals import SignalSpec
 from rig.conditions import Condition, parse_condition
-from rig.config_loader import format_path, load_model, load_yaml
-from rig.errors import ConfigError, CyclogramError
-from rig.units import from_si, parse_quantity
+from foundation.config_loader import format_path, load_model, load_yaml
+from foundation.errors import ConfigError, CyclogramError
+from foundation.units import from_si, parse_quantity
 
 __all__ = [
     "BusScenario", "BusStep", "BusInitial", "load_bus_scenario", "is_bus_scenario",

@@ -32,7 +32,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from rig.errors import CheckFailed, ConfigError
+from foundation.errors import CheckFailed, ConfigError
 from rig.kes_fit import COEFFICIENTS, KesFit, KesFitError, Segment, fit_kes_losses
 
 __all__ = ["MEASUREMENTS", "COMMANDS", "segments_from_log", "load_segments", "fit_kes_losses", "KesFit",
@@ -158,7 +158,7 @@ def write_kes_parameters(fit: KesFit, path: str | Path, *, housing_pressure_Pa: 
             within noise of zero is written as 0 and noted).
         KesFitError: A source file does not exist, or the pressure is not finite and >= 0.
     """
-    from rig.config_loader import sha256_file
+    from foundation.config_loader import sha256_file
 
     p_op = float(housing_pressure_Pa)
     if not (math.isfinite(p_op) and p_op >= 0):

@@ -12,7 +12,7 @@ import os
 import sys
 from pathlib import Path
 
-from rig.errors import ConfigError, RigError
+from foundation.errors import ConfigError, RigError
 
 
 def _cpu_arg(text: str) -> int | None:
@@ -192,7 +192,7 @@ def _cmd_emulate(args: argparse.Namespace) -> int:
     import logging
     import signal
 
-    from rig.config_loader import load_yaml
+    from foundation.config_loader import load_yaml
     from sim_hw.faults import FaultSwitches, load_fault_file
 
     try:
@@ -371,7 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from rig.analytics import disable_usage_analytics
+    from foundation.analytics import disable_usage_analytics
 
     disable_usage_analytics()                 # rerun's usage analytics off here and in every child
     args = build_parser().parse_args(argv)

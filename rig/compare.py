@@ -50,8 +50,8 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictBool
 
-from rig.config_loader import load_model
-from rig.errors import ConfigError
+from foundation.config_loader import load_model
+from foundation.errors import ConfigError
 from rig.kpis import is_bus_log, kpis, stand_inertias
 from rig.mcap_log import LogData, read_log
 
@@ -251,14 +251,14 @@ def format_table(result: dict[str, Any], rules: Rules | None = None) -> str:
 
 
 # --------------------------------------------------------------------------- the overlay
-#: SI unit -> the unit the plot shows it in (rig.units converts)
+#: SI unit -> the unit the plot shows it in (foundation.units converts)
 _SHOWN = {"rad/s": "rpm", "Pa": "bar", "m/s": "km/h", "K": "degC", "m^3/s": "L/min"}
 _DEFAULT_SIGNALS = {"bus": ("vehicle/speed", "kes/speed", "kes/energy"),
                     "stand": ("kes1/speed", "em/speed", "hst/pressure")}
 
 
 def _display(values: np.ndarray, unit: str) -> tuple[np.ndarray, str]:
-    from rig.units import from_si
+    from foundation.units import from_si
 
     shown = _SHOWN.get(unit)
     if shown is None:

@@ -16,7 +16,7 @@ parentheses for grouping are not part of the grammar (split the step in two).
 Text is tokenized by a regular expression and parsed by hand; it is never
 passed to ``eval``.  Anything outside the grammar (quotes, ``;``, ``:``,
 ``[``, attribute access, unknown functions) is a
-:class:`~rig.errors.CyclogramError` that shows where the text went wrong and
+:class:`~foundation.errors.CyclogramError` that shows where the text went wrong and
 a few valid conditions.  The tokens and :class:`TokenStream` are shared with
 the one-line step grammar in :mod:`rig.cyclogram`.
 """
@@ -28,8 +28,8 @@ from dataclasses import dataclass
 from typing import Iterable, Mapping, Sequence
 
 from drivers.signals import SignalSpec, SignalTable
-from rig.errors import CyclogramError
-from rig.units import parse_quantity, rate_unit
+from foundation.errors import CyclogramError
+from foundation.units import parse_quantity, rate_unit
 
 __all__ = [
     "Comparison",

@@ -38,7 +38,7 @@ Values are checked against what a command can be (:data:`ON_OFF_COMMANDS` are
 0 or 1, ``a7v/displacement_setpoint`` 0..1, setpoints not negative); a
 duration, timeout or ``for`` time is at most a week.
 
-Every error is a :class:`~rig.errors.CyclogramError` naming the file, the line
+Every error is a :class:`~foundation.errors.CyclogramError` naming the file, the line
 of the step or key and the field (``steps[3].until``).  The "mode" action and
 timed events ("at 32 s: ...") of DESIGN.md are not implemented yet.
 """
@@ -56,9 +56,9 @@ from rig.conditions import (
     grammar_error, parse_condition, read_condition, read_duration, read_quantity, read_signal,
     signal_index, unknown_signal_hint,
 )
-from rig.config_loader import LineMap, format_path, load_yaml
-from rig.errors import CyclogramError
-from rig.units import parse_quantity
+from foundation.config_loader import LineMap, format_path, load_yaml
+from foundation.errors import CyclogramError
+from foundation.units import parse_quantity
 
 __all__ = [
     "Comparison", "Condition", "Step", "Cyclogram",

@@ -27,7 +27,7 @@ energy-recovery sweep (seed 000, Fig. 5).  Two file forms, chosen by suffix:
         - {target_speed_kmh: 20, distance_m: 100, accel_mps2: 1.0, decel_mps2: 0.8, stop_s: 20}
 
 Everything past this module is SI: time [s], speed [m/s], acceleration
-[m/s^2], distance [m].  Errors are :class:`~rig.errors.ConfigError` (exit
+[m/s^2], distance [m].  Errors are :class:`~foundation.errors.ConfigError` (exit
 code 2) naming the file, the line and the field::
 
     config/drive_cycles/x.csv:14: speed_kmh: speed must be >= 0 (got -1.5)
@@ -63,8 +63,8 @@ import numpy as np
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field
 
-from rig.config_loader import error_from_validation, format_path, load_yaml
-from rig.errors import ConfigError
+from foundation.config_loader import error_from_validation, format_path, load_yaml
+from foundation.errors import ConfigError
 
 __all__ = [
     "DriveCycle",

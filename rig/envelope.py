@@ -1,7 +1,7 @@
 """The cyclogram against the stand's envelope, before the stand leaves INACTIVE.
 
 :func:`check_envelope` walks the steps with the command values they set and
-refuses (:class:`rig.errors.CyclogramError`, exit code 2, with the step's
+refuses (:class:`foundation.errors.CyclogramError`, exit code 2, with the step's
 file and line) a step that would command
 
 * a value outside the limits: ``valve/relief_setpoint`` above the stand's
@@ -26,7 +26,7 @@ import math
 
 from models.stand_params import StandConfig
 from rig.cyclogram import Cyclogram, Step
-from rig.errors import CyclogramError
+from foundation.errors import CyclogramError
 
 __all__ = ["check_envelope", "command_ranges", "ramp_rates"]
 

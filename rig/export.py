@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 from rig.mcap_log import LogData
 
 __all__ = ["FORMATS", "export_log", "export_csv", "csv_name", "channel_stems", "safe_text", "signal_columns"]

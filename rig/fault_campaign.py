@@ -322,7 +322,7 @@ def add_faults_parser(sub) -> None:
 
 def run_faults_command(args: argparse.Namespace) -> int:
     """Run the campaign; print the table (or JSON); exit 1 when a case is not ok."""
-    from rig.errors import ConfigError
+    from foundation.errors import ConfigError
 
     only = [s.strip() for s in args.only.split(",")] if args.only else None
     known = {f[0] for f in FAULTS} | {f[1] for f in FAULTS}

@@ -31,7 +31,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 
 __all__ = ["Segment", "KesFit", "KesFitError", "fit_kes_losses", "COEFFICIENTS"]
 

@@ -29,7 +29,7 @@ import re
 from pathlib import Path
 
 from rig.cyclogram import load_cyclogram
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 from rig.run import RunResult, run_cyclogram
 
 ROOT = Path(__file__).resolve().parent.parent

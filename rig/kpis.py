@@ -66,7 +66,7 @@ from pathlib import Path
 import numpy as np
 
 from rig.bus_hil_review import bus_hil_comparison
-from rig.config_loader import sha256_file
+from foundation.config_loader import sha256_file
 from rig.mcap_log import ChannelData, LogData
 from rig.review import review_summary
 

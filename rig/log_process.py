@@ -93,7 +93,7 @@ class _LiveTraces:
     """
 
     def __init__(self, live: dict, channels: Sequence[ChannelSpec]):
-        from rig.analytics import disable_usage_analytics
+        from foundation.analytics import disable_usage_analytics
 
         disable_usage_analytics()
         import rerun as rr

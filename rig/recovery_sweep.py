@@ -123,7 +123,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 
 # The model (numba, pydantic) is imported on first use, so that building the
 # ``rig`` parser (add_sweep_parser) costs nothing: see _load().

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 from rig.mcap_reader import ChannelData, LogData, read_log
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -82,7 +82,7 @@ def load_tolerance(path: str | None, defaults: dict) -> Tolerance:
     tol = Tolerance(defaults, str(path or "default"))
     if path is None:
         return tol
-    from rig.config_loader import load_yaml
+    from foundation.config_loader import load_yaml
     data, lines = load_yaml(path)
     sigs, ign = data.pop("signals", {}), data.pop("ignore", [])
     tol.base.update(_settings(data, _KEYS, path, lines, ()))
@@ -120,7 +120,7 @@ REQUIRED = {"bus": ("scenario", "vehicle_config"), "simulate": ("stand_config", 
 def resolve_inputs(log: LogData, kind: str) -> list[dict]:
     """Every logged input file: where it is now (a relative path: from the current directory, the
     checkout, the log's directory) and its sha256 then and now.  ConfigError: a file missing."""
-    from rig.config_loader import sha256_file
+    from foundation.config_loader import sha256_file
     prov = log.metadata.get("provenance", {})
     keys = [k[:-5] for k in prov if k.endswith("_path") and k[:-5] + "_sha256" in prov]
     for key in REQUIRED[kind]:

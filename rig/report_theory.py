@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 from rig.mcap_log import LogData
 
 __all__ = ["TheoryRun", "rerun_stand_models", "deviations", "COMPARED"]

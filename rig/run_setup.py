@@ -24,7 +24,7 @@ from typing import Iterator
 
 from drivers.signals import A7V_ZM44_KES_SIGNALS
 from rig.cyclogram import load_cyclogram
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 from rig.run import RunResult, run_cyclogram
 from rig.safe_stop import Latch
 from rig.supervisor import Supervisor

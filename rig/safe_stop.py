@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
-from rig.errors import DriverError
+from foundation.errors import DriverError
 
 __all__ = ["Trip", "SAFE_SPEED_RPM", "SAFE_WAIT_MAX_S", "state_dir", "Latch", "LatchedError"]
 

@@ -29,7 +29,7 @@ from pathlib import Path
 import yaml
 
 from models.dynamic_equivalence import BAR, Equivalence, equivalence, report
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 
 __all__ = ["add_scale_parser", "run_scale_command", "stand_cyclogram_from_bus"]
 

@@ -34,9 +34,9 @@ from models.stand_model import COLUMNS, GROUPS, StandModel
 from models.stand_params import StandConfig
 from realtime.clock import TIMING_SIGNALS, SteppedClock, TimingRecorder
 from realtime.condition_kernel import lower
-from rig.config_loader import load_model, sha256_file
+from foundation.config_loader import load_model, sha256_file
 from rig.cyclogram import Cyclogram, Step, load_cyclogram
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 from rig.log_process import ChannelSpec, LogProcess
 
 BLOCK_TICKS = 2000
@@ -68,7 +68,7 @@ def resolve_stand_config(cyc: Cyclogram, stand_config: str | Path | None) -> Pat
 def check_stand_matches(cyc: Cyclogram, stand_path: Path, cfg: StandConfig) -> None:
     """ConfigError at the cyclogram's ``stand:`` line when it names another stand than the stand file."""
     if cyc.stand != cfg.stand:
-        from rig.config_loader import load_yaml
+        from foundation.config_loader import load_yaml
 
         _data, lines = load_yaml(cyc.path)
         raise ConfigError(str(cyc.path), lines.line(("stand",)), "stand",
@@ -82,7 +82,7 @@ def load_stand(path: str | Path) -> StandConfig:
     cfg = load_model(path, StandConfig)
     bad = check_consistency(cfg)
     if bad:
-        from rig.config_loader import load_yaml
+        from foundation.config_loader import load_yaml
 
         _data, lines = load_yaml(path)
         fld, msg = bad[0]

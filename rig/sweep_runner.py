@@ -53,7 +53,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from contextlib import ExitStack, contextmanager
 from typing import Any, Callable, Iterator, Sequence
 
-from rig.errors import ConfigError, DriverError, RigError
+from foundation.errors import ConfigError, DriverError, RigError
 
 __all__ = ["run_grid", "SweepCellError", "LOCAL_DASK"]
 
@@ -274,7 +274,7 @@ def run_grid(
                               "use a function defined at module level (not a lambda or a "
                               "nested function); bind parameters with functools.partial") from None
     if not local_inline:
-        from rig.analytics import disable_usage_analytics
+        from foundation.analytics import disable_usage_analytics
 
         disable_usage_analytics()       # inherited by every worker process
     label = "sweep" if scheduler is None else f"sweep @ {scheduler}"

@@ -117,7 +117,7 @@ from drivers.can_records import RECORD_SIZE, pack_records
 from drivers.modbus_map import RegisterMap
 from models.stand_model import COL, COLUMNS, COMMANDS, StandModel
 from models.stand_params import StandConfig
-from rig.units import to_si
+from foundation.units import to_si
 from sim_hw import a7v_tick
 from sim_hw.emulator_core import (  # noqa: F401  (re-exported: tests and the launcher use them from here)
     HB_GRACE_S, ORPHAN_LINGER_S, PARENT_ENV, PARENT_POLL_S, STALL_NS, STATE, EmulatorCore, _watched_parent,

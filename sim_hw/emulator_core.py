@@ -30,7 +30,7 @@ import numpy as np
 
 from drivers.can_codec import CanCodec
 from drivers.modbus_map import RegisterMap
-from rig.errors import DriverError
+from foundation.errors import DriverError
 from sim_hw.faults import FaultSwitches
 from drivers.wire_io import WarnLimiter
 from realtime.os_tuning import TIMER_SLACK_NS, set_timer_slack

@@ -15,7 +15,7 @@ Faults are switched from three places, all ending in the same object:
       overspeed                   em/speed reads FORCED_OVERSPEED_FACTOR x the stand's limit
       estop                       the e-stop is pressed (io/estop = 1, the stand goes safe)
 
-  A spec that does not parse raises :class:`rig.errors.ConfigError` naming
+  A spec that does not parse raises :class:`foundation.errors.ConfigError` naming
   ``--fault`` and the spec (exit code 2).
 
 * at run time, the DBC's ``TEST_FaultInjection`` frame (id 0x6F0):
@@ -64,7 +64,7 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 
 __all__ = ["FaultSwitches", "parse_fault_spec", "FAULT_IDS", "FAULT_TARGETS",
            "FORCED_OVERPRESSURE_FACTOR", "FORCED_OVERSPEED_FACTOR", "SENSORS", "FS_ROWS", "HISTORY_START"]
@@ -203,7 +203,7 @@ def load_fault_file(path: str, parse=None) -> list[str]:
     file, the entry's line and ``faults[i]``.
     """
     parse = parse_fault_spec if parse is None else parse
-    from rig.config_loader import load_yaml
+    from foundation.config_loader import load_yaml
 
     data, lines = load_yaml(path)
     extra = set(data) - {"faults"}

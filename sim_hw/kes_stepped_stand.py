@@ -46,7 +46,7 @@ from drivers.signals import KES_STAND_SIGNALS, SignalTable
 from drivers.stand import Measurements, Stand
 from models.kes_stand_model import COL, COLUMNS, KesStandModel
 from models.kes_stand_params import KesStandConfig
-from rig.errors import DriverError
+from foundation.errors import DriverError
 from sim_hw import kes_io, kes_tick
 from sim_hw.emulator_core import heartbeat_timeout_s
 from sim_hw.kes_faults import KES_SENSORS, KesFaultSwitches

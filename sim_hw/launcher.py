@@ -29,8 +29,8 @@ import time
 from pathlib import Path
 from typing import Iterable
 
-from rig.analytics import ANALYTICS_OFF_ENV, disable_usage_analytics
-from rig.errors import DriverError
+from foundation.analytics import ANALYTICS_OFF_ENV, disable_usage_analytics
+from foundation.errors import DriverError
 
 ROOT = Path(__file__).resolve().parent.parent
 disable_usage_analytics()        # the earliest point of `rig run`: everything it starts inherits it

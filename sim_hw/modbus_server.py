@@ -66,8 +66,8 @@ from pymodbus.pdu import ExceptionResponse, ModbusPDU
 from pymodbus.simulator import DataType, SimData, SimDevice
 
 from drivers.modbus_map import TABLES, MappedSignal, RegisterMap
-from rig.errors import ConfigError, DriverError
-from rig.units import to_si
+from foundation.errors import ConfigError, DriverError
+from foundation.units import to_si
 from sim_hw.modbus_handler import TcpServer
 
 __all__ = ["ModbusServer", "ExcCodes"]

@@ -36,7 +36,7 @@ import pytest
 from pymodbus.client import ModbusTcpClient
 
 from drivers.modbus_map import load_register_map
-from rig.units import to_si
+from foundation.units import to_si
 from sim_hw.launcher import EmulatorProcess
 from sim_hw.modbus_server import ModbusServer
 

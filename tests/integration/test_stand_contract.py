@@ -43,7 +43,7 @@ from drivers.model_stand import ModelStand
 from drivers.modbus_map import load_register_map
 from drivers.stand import Lifecycle
 from drivers.wire_stand import WireStand
-from rig.errors import DriverError
+from foundation.errors import DriverError
 from rig.simulate import load_stand
 from sim_hw.launcher import EmulatorProcess
 

@@ -30,7 +30,7 @@ import yaml
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
-from rig.config_loader import LineLoader, LineMap, format_path
+from foundation.config_loader import LineLoader, LineMap, format_path
 
 REPO = Path(__file__).resolve().parents[3]
 CONFIG = REPO / "config"

@@ -26,7 +26,7 @@ if m is None:
     sys.modules["bad_input_mutations"] = m
     _spec.loader.exec_module(m)
 
-from rig.config_loader import format_path  # noqa: E402
+from foundation.config_loader import format_path  # noqa: E402
 
 SMOKE = m.CYCLOGRAMS / "stand_smoke.yaml"
 BRAKING = m.CYCLOGRAMS / "bus_braking.yaml"

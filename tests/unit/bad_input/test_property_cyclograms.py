@@ -26,7 +26,7 @@ if m is None:
     sys.modules["bad_input_mutations"] = m
     _spec.loader.exec_module(m)
 
-from rig.config_loader import format_path  # noqa: E402
+from foundation.config_loader import format_path  # noqa: E402
 
 STAND_CYCLOGRAMS = ("stand_regimes_ab.yaml", "stand_smoke.yaml")
 BUS_SCENARIOS = ("bus_braking.yaml", "bus_fig4_single_cycle.yaml", "bus_sort2.yaml")

@@ -33,8 +33,8 @@ if m is None:
 
 from drivers.can_codec import CanCodec  # noqa: E402
 from drivers.modbus_map import load_register_map  # noqa: E402
-from rig.config_loader import format_path  # noqa: E402
-from rig.errors import ConfigError  # noqa: E402
+from foundation.config_loader import format_path  # noqa: E402
+from foundation.errors import ConfigError  # noqa: E402
 
 DBC_TEXT = m.DBC.read_text()
 DBC_LINES = DBC_TEXT.split("\n")

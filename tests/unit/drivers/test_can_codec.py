@@ -18,7 +18,7 @@ import pytest
 from drivers.can_codec import CanCodec, DecodeError
 from drivers.can_unix import UnixDatagramBus
 from drivers.signals import A7V_ZM44_KES_SIGNALS
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[3]
 DBC = ROOT / "config" / "can" / "a7v_zm44_kes.dbc"

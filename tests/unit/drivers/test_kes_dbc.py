@@ -17,7 +17,7 @@ from drivers.kes_stand_profile import (KES_CAN_COMMANDS, KES_CAN_SIGNALS, KES_DB
                                        KES_MODBUS_SIGNALS, KES_SAFE_COMMANDS, kes_codec, load_kes_register_map)
 from drivers.signals import KES_STAND_SIGNALS
 from drivers.stand_profile import A7V_PROFILE, KES_PROFILE, profile_for
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 
 RPM = math.pi / 30.0
 

@@ -10,7 +10,7 @@ import pytest
 
 from drivers.modbus_map import load_register_map
 from drivers.signals import A7V_ZM44_KES_SIGNALS
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[3]
 MAP_YAML = ROOT / "config" / "modbus" / "a7v_zm44_kes.yaml"

@@ -11,7 +11,7 @@ import pytest
 
 from drivers.model_stand import ModelStand
 from drivers.stand import Lifecycle
-from rig.errors import DriverError
+from foundation.errors import DriverError
 from rig.simulate import load_stand
 
 STAND = Path(__file__).resolve().parents[3] / "config" / "stands" / "a7v_zm44_kes.yaml"

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from models import bus_params as bp
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[3]
 BUS_YAML = ROOT / "config" / "vehicles" / "city_bus.yaml"

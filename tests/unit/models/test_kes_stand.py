@@ -32,8 +32,8 @@ from models import kes_stand as kern
 from models.kes_efficiency import kes_loss_torque
 from models.kes_stand_model import COL, COLUMNS, COMMANDS, FAULTS, GROUPS, INPUTS, KesStandModel
 from models.kes_stand_params import KesStandConfig, load_kes_stand_config, to_vector
-from rig.config_loader import load_yaml
-from rig.errors import ConfigError
+from foundation.config_loader import load_yaml
+from foundation.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[3]
 KES_YAML = ROOT / "config" / "stands" / "kes.yaml"

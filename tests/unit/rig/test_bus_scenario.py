@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from rig.bus_scenario import MODE_VALUES, is_bus_scenario, load_bus_scenario
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[3]
 CYC = ROOT / "config" / "cyclograms"

@@ -26,7 +26,7 @@ import pytest
 
 from models.bus_params import load_bus_config, to_vector, P_KES_A, P_KES_B, P_KES_C, P_J_KES
 from rig.characterise_kes import main, write_kes_parameters
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 from rig.kes_fit import KesFitError, Segment, fit_kes_losses
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -301,7 +301,7 @@ def test_main_fits_a_log_and_writes_the_parameter_file(tmp_path, capsys):
     cfg = load_bus_config(_vehicle(tmp_path, "../kes_fit.yaml"))
     assert cfg.kes.inertia_kgm2 == pytest.approx(TRUE["J"], rel=1e-4)
     assert cfg.kes.loss_torque_windage_Nms2 == pytest.approx(TRUE["c_vac"] + TRUE["c_gas"] * 0.1, rel=1e-4)
-    from rig.config_loader import sha256_file
+    from foundation.config_loader import sha256_file
     assert sha256_file(log) in out.read_text()
     # the readable table
     assert main(["kes", str(log)]) == 0

@@ -9,8 +9,8 @@ import pytest
 
 from rig.compare import (DEFAULT_TOLERANCES, Tolerance, find_deviations, load_tolerances, main,
                          run_compare_command, tolerance_for)
-from rig.config_loader import sha256_file
-from rig.errors import ConfigError
+from foundation.config_loader import sha256_file
+from foundation.errors import ConfigError
 from rig.kpis import DEFAULT_STAND, kpis, stand_inertias
 from rig.mcap_log import LogWriter, read_log
 

@@ -19,7 +19,7 @@ import yaml
 from drivers.signals import A7V_ZM44_KES_SIGNALS as SIGNALS
 from rig.conditions import parse_condition
 from rig.cyclogram import load_cyclogram, parse_step_text
-from rig.errors import ConfigError, CyclogramError
+from foundation.errors import ConfigError, CyclogramError
 
 
 def payloads(marker: Path) -> dict[str, str]:

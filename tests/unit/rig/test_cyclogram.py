@@ -14,7 +14,7 @@ from drivers.signals import A7V_ZM44_KES_SIGNALS as SIGNALS
 from rig.cyclogram import (
     Comparison, Condition, Step, load_cyclogram, parse_condition, parse_step_text,
 )
-from rig.errors import ConfigError, CyclogramError
+from foundation.errors import ConfigError, CyclogramError
 
 RPM = 2 * math.pi / 60
 

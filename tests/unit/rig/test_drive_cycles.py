@@ -14,7 +14,7 @@ import pytest
 from rig.drive_cycles import (
     MPH_TO_KMH, DriveCycle, load_csv_cycle, load_drive_cycle, resample, trapezoid_cycle,
 )
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[3]
 CYCLES = ROOT / "config" / "drive_cycles"

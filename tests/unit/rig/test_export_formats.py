@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 from rig.export import FORMATS, export_log, signal_columns
 from rig.mcap_log import LogWriter, read_log
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 from rig.recovery_sweep import (
     N_KES_START_RPM, add_sweep_parser, parse_grid, recovery_cell, recovery_plot, recovery_table,
     run_sweep_command, sweep_recovery,

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 from rig.sweep_runner import LOCAL_DASK, SweepCellError, run_grid
 
 # The workers (spawned processes, Dask worker processes) import this module by

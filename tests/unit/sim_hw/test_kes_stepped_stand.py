@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from models.kes_stand_params import load_kes_stand_config
-from rig.errors import DriverError
+from foundation.errors import DriverError
 from sim_hw.kes_stepped_stand import KesSteppedStand
 
 ROOT = Path(__file__).resolve().parents[3]

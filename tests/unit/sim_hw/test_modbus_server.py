@@ -20,8 +20,8 @@ from pymodbus.client import ModbusTcpClient
 
 from drivers.modbus_map import load_register_map
 from drivers.modbus_poller import ModbusPoller
-from rig.errors import ConfigError
-from rig.units import to_si
+from foundation.errors import ConfigError
+from foundation.units import to_si
 from sim_hw.modbus_server import ModbusServer
 
 ROOT = Path(__file__).resolve().parents[3]

@@ -1,4 +1,4 @@
-"""Quantities with units: config strings to SI floats and back (rig.units).
+"""Quantities with units: config strings to SI floats and back (foundation.units).
 
 Expected values are written from the definitions of the units (1 rev =
 2*pi rad, 1 bar = 1e5 Pa, 0 degC = 273.15 K, 1 L = 1e-3 m^3), not from the
@@ -9,7 +9,7 @@ import math
 import pytest
 from hypothesis import given, strategies as st
 
-from rig.units import accepted_units, from_si, parse_quantity, rate_unit, to_display, to_si
+from foundation.units import accepted_units, from_si, parse_quantity, rate_unit, to_display, to_si
 
 
 @pytest.mark.parametrize(

@@ -2,7 +2,7 @@
 
 Every config file goes through :func:`load_yaml` (raw data plus a
 :class:`LineMap`) or :func:`load_model` (a validated, typed object).  Nothing
-past this module sees a raw dict.  Errors are :class:`~rig.errors.ConfigError`
+past this module sees a raw dict.  Errors are :class:`~foundation.errors.ConfigError`
 naming the file, the 1-based line of the offending key and the dotted field
 path, and saying what was expected::
 
@@ -40,7 +40,7 @@ from yaml.events import (AliasEvent, MappingEndEvent, MappingStartEvent, ScalarE
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 from yaml.reader import Reader, ReaderError
 
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 
 __all__ = [
     "LineMap",

@@ -1,4 +1,4 @@
-"""YAML config loading with line numbers (rig.config_loader) and rig.errors.
+"""YAML config loading with line numbers (foundation.config_loader) and foundation.errors.
 
 The property tests write YAML with their own tiny emitter that records the
 line of every key and item as it writes them, so the expected line numbers
@@ -13,8 +13,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 from pydantic import BaseModel, ConfigDict, Field
 
-from rig.config_loader import LineMap, format_path, load_model, load_yaml, sha256_file
-from rig.errors import (
+from foundation.config_loader import LineMap, format_path, load_model, load_yaml, sha256_file
+from foundation.errors import (
     CheckFailed, ConfigError, CyclogramError, DriverError, RigError, SafetyTrip, exit_code_for,
 )
 

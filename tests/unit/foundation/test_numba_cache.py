@@ -5,7 +5,7 @@ import os
 
 import pytest
 
-from models import numba_cache as nc
+from foundation import numba_cache as nc
 
 
 @pytest.fixture
