@@ -67,13 +67,10 @@ KES_PROFILE = StandProfile(
     safe_commands=KES_SAFE_COMMANDS, safe_can_defaults={"drive/torque_setpoint": 0.0},
 )
 
-_PROFILES = {p.name: p for p in (A7V_PROFILE, KES_PROFILE)}
-
 
 def profile_for(stand: str | None) -> StandProfile:
-    """The profile of a stand config's ``stand:`` key: ``"kes"`` the KES stand, anything else the A7V stand.
+    """The profile of a stand config's ``stand:`` key: the registered stand's ``profile`` part
+    (:func:`foundation.stand_registry.stand_kind`: a name no stand has is the default stand)."""
+    from foundation.stand_registry import stand_kind
 
-    (Every :class:`models.stand_params.StandConfig` is an A7V/ZM44 + KES stand, whatever its name;
-    :class:`models.kes_stand_params.KesStandConfig` says ``stand: kes``.)
-    """
-    return _PROFILES.get(stand or "", A7V_PROFILE)
+    return stand_kind(stand or "").part("profile")

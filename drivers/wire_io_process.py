@@ -186,7 +186,7 @@ class ProcessIO:
         can_signals: Order of the CAN table.
         mb_commands: Modbus commands the loop may write (the mailbox).
         start_timeout_s: Longest wait for the child to import and open the bus [s].
-        signal_specs: The signal table the DBC maps to (a stand other than the A7V stand, e.g.
+        signal_specs: The signal table the DBC maps to (the stand profile's, e.g.
             ``KES_STAND_SIGNALS``); ``None``: the A7V stand's.  The parent checked the contract.
     """
 

@@ -349,7 +349,7 @@ class WireStand(Stand):
                                      can_channel=self.can_channel, can_kwargs=self.can_kwargs,
                                      frames=self._can_frames, can_signals=self.can_measured,
                                      mb_commands=self._mb_commands, start_timeout_s=self.io_start_timeout_s,
-                                     signal_specs=None if self.profile.name == "a7v_zm44_kes" else self.profile.signals)
+                                     signal_specs=self.profile.signals)
             elif self.io_mode == "inline":
                 self._io = InlineIO(self.codec, self._can_frames, self.can_measured, self._bus, self.map)
                 self._inline_compiled = self._io.compiled

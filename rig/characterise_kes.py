@@ -37,7 +37,7 @@ from rig.kes_fit import COEFFICIENTS, KesFit, KesFitError, Segment, fit_kes_loss
 
 __all__ = ["MEASUREMENTS", "COMMANDS", "segments_from_log", "load_segments", "fit_kes_losses", "KesFit",
            "KesFitError", "Segment", "write_kes_parameters", "add_characterise_parser",
-           "run_characterise_command", "main", "DEFAULT_MAX_RESIDUAL_SHARE"]
+           "run_characterise_command", "DEFAULT_MAX_RESIDUAL_SHARE"]
 
 RPM = math.pi / 30.0
 #: measured columns a KES stand log must have
@@ -427,14 +427,3 @@ def run_characterise_command(args: argparse.Namespace) -> int:
         write_kes_parameters(fit, args.out, housing_pressure_Pa=p_op, sources=args.logs)
         print(f"wrote {args.out}", file=msg_out)
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``rig characterise kes LOG...`` with ``argv`` starting at ``kes``: the exit code (the CLI's errors)."""
-    from rig.cli import main as rig_main
-
-    return rig_main(["characterise", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -8,28 +8,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 from foundation.errors import ConfigError, RigError
-
-
-def _cpu_arg(text: str) -> int | None:
-    """``--cpu``: a CPU number, ``auto`` or ``none`` (:func:`realtime.os_tuning.loop_cpu`)."""
-    from realtime.os_tuning import loop_cpu
-
-    try:
-        return loop_cpu(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _steps_and_exit(res) -> int:
-    """Print how each step ended; exit code 0, or 1 when a step failed or the run tripped."""
-    for s in res.steps_done:
-        print(f"  {s['name']:<16} {s['t_start']:8.3f} .. {s['t_end']:8.3f} s  ({s['end']})")
-    return 0 if res.ok else 1
+from rig.run_args import add_run_parser, add_simulate_parser
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -37,58 +20,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     if is_bus_scenario(args.cyclogram):          # `vehicle:` at the top: the city bus model
         return main_simulate_bus(args)
-    from rig.kes_run import is_kes_cyclogram
+    from foundation.stand_registry import stand_of_file
 
-    if is_kes_cyclogram(args.cyclogram):         # `stand: kes`: the flywheel characterisation stand
-        return _simulate_kes(args)
-    from rig.simulate import cyclogram_horizon_s, simulate
-
-    horizon = cyclogram_horizon_s(args.cyclogram)
-    if args.quiet or not sys.stderr.isatty() and not args.progress:
-        res = simulate(args.cyclogram, args.out, stand_config=args.stand_config, dt=args.dt,
-                       log_precision=args.log_precision)
-    else:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-        with Progress(TextColumn("[bold]{task.fields[step]:<16}"), BarColumn(),
-                      TextColumn("{task.completed:7.1f} s simulated"), TimeElapsedColumn(),
-                      transient=False) as bar:
-            task = bar.add_task("simulate", total=horizon or None, step="")
-
-            def progress(t: float, step: str) -> None:
-                bar.update(task, completed=t, step=step)
-
-            res = simulate(args.cyclogram, args.out, stand_config=args.stand_config, dt=args.dt,
-                           progress=progress, log_precision=args.log_precision)
-            bar.update(task, total=res.sim_time_s, completed=res.sim_time_s)
-    print(f"wrote {res.log_path} ({res.log_path.stat().st_size / 1e6:.2f} MB): "
-          f"{res.sim_time_s:.1f} s simulated in {res.wall_time_s:.2f} s "
-          f"({res.realtime_factor:.0f}x real time), {res.reason}")
-    return _steps_and_exit(res)
-
-
-def _simulate_kes(args: argparse.Namespace) -> int:
-    from rig.kes_run import simulate_kes
-
-    args.safe_wait = 2400.0
-    if args.quiet or not sys.stderr.isatty() and not args.progress:
-        res = simulate_kes(args)
-    else:
-        from rich.progress import Progress, TextColumn, TimeElapsedColumn
-
-        with Progress(TextColumn("[bold]{task.fields[step]:<24}"), TextColumn("{task.completed:8.1f} s simulated"),
-                      TimeElapsedColumn(), transient=False) as bar:
-            task = bar.add_task("simulate", total=None, step="")
-            res = simulate_kes(args, progress=lambda t, step, *_: bar.update(task, completed=t, step=step))
-    print(f"wrote {res.log_path} ({res.log_path.stat().st_size / 1e6:.2f} MB): {res.sim_time_s:.1f} s simulated "
-          f"in {res.wall_time_s:.2f} s ({res.sim_time_s / max(res.wall_time_s, 1e-9):.0f}x real time), {res.reason}")
-    return _steps_and_exit(res)
+    return stand_of_file(args.cyclogram).part("simulate")(args)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from rig.run_setup import run_command
 
-    from rig.run_console import RunConsole
+    from rig.run_console import RunConsole, steps_and_exit
 
     args.console = None if args.quiet else RunConsole()
     try:
@@ -103,7 +43,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"TRIPPED: {res.trip.cause}. The stand was left in its safe state "
               f"({_after_cause(res.reason, res.trip.cause)}); the log is {res.log_path}; "
               f"`rig review {res.log_path}` shows what led to it", file=sys.stderr)
-    return _steps_and_exit(res)
+    return steps_and_exit(res)
 
 
 def _after_cause(reason: str, cause: str) -> str:
@@ -116,18 +56,12 @@ def _after_cause(reason: str, cause: str) -> str:
 
 def _cmd_reset(args: argparse.Namespace) -> int:
     from rig.safe_stop import Latch
-    from rig.simulate import load_stand
 
     if not args.ack.strip():
         raise ConfigError("<args>", None, "--ack", "the acknowledgement must say what was checked")
-    from rig.kes_run import is_kes_cyclogram
+    from foundation.stand_registry import stand_of_file
 
-    if is_kes_cyclogram(args.stand_config):     # the KES stand's file (`stand: kes`)
-        from models.kes_stand_params import load_kes_stand_config
-
-        latch = Latch(args.stand, load_kes_stand_config(args.stand_config).stand)
-    else:
-        latch = Latch(args.stand, load_stand(args.stand_config).stand)
+    latch = Latch(args.stand, stand_of_file(args.stand_config).part("load_config")(args.stand_config).stand)
     rec = latch.clear(args.ack.strip())
     if rec is None:
         print(f"the {latch.key} stand is not latched")
@@ -184,54 +118,30 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def _cmd_emulate(args: argparse.Namespace) -> int:
     """Run the stand emulator in this process until SIGINT/SIGTERM or --duration.
 
-    The stand file's ``stand:`` key picks the emulator: ``kes`` the KES flywheel stand
-    (sim_hw/kes_emulator.py, default files config/can/kes.dbc and config/modbus/kes.yaml),
-    anything else the A7V/ZM44 + KES stand (sim_hw/emulator.py, config/can/a7v_zm44_kes.dbc and
-    config/modbus/a7v_zm44_kes.yaml).
+    The stand file's ``stand:`` key picks the stand (foundation/stand_registry.py): its emulator, fault
+    switches, and by default its DBC and register map.
     """
     import logging
     import signal
 
-    from foundation.config_loader import load_yaml
-    from sim_hw.faults import FaultSwitches, load_fault_file
+    from foundation.stand_registry import stand_of_file
+    from sim_hw.faults import load_fault_file
 
-    try:
-        kes = load_yaml(args.stand_config)[0].get("stand") == "kes"
-    except ConfigError:
-        kes = False                        # the A7V path below reports the bad file, as it always did
-    if kes:
-        from sim_hw.kes_faults import KesFaultSwitches as switches
-    else:
-        switches = FaultSwitches
+    kind = stand_of_file(args.stand_config)
+    switches = kind.part("fault_switches")
     specs = (load_fault_file(args.faults, switches.parse) if args.faults else []) + list(args.fault or ())
     faults = switches(specs)               # bad specs: ConfigError before anything starts
-    from drivers.can_codec import CanCodec
-    from drivers.modbus_map import load_register_map
-
     if not logging.getLogger().handlers:
         logging.basicConfig(level=logging.INFO, format="rig emulate: %(levelname)s %(message)s")
-    root = Path(__file__).resolve().parents[1] / "config"
-    if kes:
-        from drivers.kes_stand_profile import kes_codec, load_kes_register_map
-        from models.kes_stand_params import load_kes_stand_config
-        from sim_hw.kes_emulator import KesEmulator as emulator
-
-        cfg = load_kes_stand_config(args.stand_config)
-        codec = kes_codec(args.dbc)
-        rmap = load_kes_register_map(args.register_map)
-    else:
-        from rig.simulate import load_stand
-        from sim_hw.emulator import Emulator as emulator
-
-        cfg = load_stand(args.stand_config)
-        codec = CanCodec(args.dbc or root / "can" / "a7v_zm44_kes.dbc")
-        rmap = load_register_map(args.register_map or root / "modbus" / "a7v_zm44_kes.yaml")
+    cfg = kind.part("load_config")(args.stand_config)
+    codec = kind.part("codec")(args.dbc or kind.path("dbc"))
+    rmap = kind.part("register_map")(args.register_map or kind.path("register_map"))
     if args.duration is not None and not args.duration > 0:    # after the files: all checked with --duration 0
         raise ConfigError("<args>", None, "--duration", f"must be > 0 s, got {args.duration:g}")
     if args.modbus_port is not None and not 0 <= args.modbus_port <= 65535:
         raise ConfigError("<args>", None, "--modbus-port", f"must be 0..65535, got {args.modbus_port}")
-    emu = emulator(cfg, codec, rmap, args.can_channel, args.modbus_port, faults,
-                   can_interface=args.can_interface)
+    emu = kind.part("emulator")(cfg, codec, rmap, args.can_channel, args.modbus_port, faults,
+                                can_interface=args.can_interface)
 
     def stop(signum, _frame):
         emu.request_stop()
@@ -247,6 +157,21 @@ def _cmd_emulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_stands(args: argparse.Namespace) -> int:
+    """``rig stands``: the registered stands (foundation/stand_registry.py)."""
+    from foundation.stand_registry import stand_kinds
+
+    kinds = [k.describe() for k in stand_kinds().values()]
+    if args.json:
+        print(json.dumps({"stands": kinds}, indent=1))
+        return 0
+    for k in kinds:
+        print(f"{k['name']}: {k['description']}")
+        print(f"  config {k['config']}, DBC {k['dbc']}, register map {k['register_map']}")
+        print("  cyclograms " + (", ".join(k["cyclograms"]) or "none"))
+    return 0
+
+
 def _read(path: str, read_log):
     if not Path(path).is_file():
         raise ConfigError(path, None, "LOG", "no such log file")
@@ -256,58 +181,12 @@ def _read(path: str, read_log):
         raise ConfigError(path, None, "LOG", str(exc)) from None
 
 
-LOG_PRECISIONS = ("float32", "float64")
-LOG_PRECISION_HELP = ("float64: store every signal exactly; default: commands exactly, everything else as "
-                      "float32 (relative rounding <= 6e-8, half the size)")
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rig", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
-    s = sub.add_parser("simulate", help="run a cyclogram on the stand model alone (stepped clock)")
-    s.add_argument("cyclogram", help="cyclogram YAML, e.g. config/cyclograms/stand_regimes_ab.yaml")
-    s.add_argument("--out", required=True, help="MCAP log to write")
-    s.add_argument("--stand-config", help="stand YAML (default: config/stands/<stand>.yaml)")
-    s.add_argument("--dt", type=float, default=1e-3, help="control tick [s] (default 0.001)")
-    s.add_argument("--log-precision", choices=LOG_PRECISIONS, help=LOG_PRECISION_HELP)
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
-    s.add_argument("--progress", action="store_true", help="progress bar even when not on a terminal")
-    s.set_defaults(func=_cmd_simulate)
-
-    ru = sub.add_parser("run", help="run a cyclogram against a stand (emulated, lab, or --fast in-process)")
-    ru.add_argument("cyclogram")
-    ru.add_argument("--out", required=True, help="MCAP log to write")
-    ru.add_argument("--stand", choices=("emulated", "lab"), default="emulated")
-    ru.add_argument("--stand-config", help="stand YAML (default: config/stands/<stand>.yaml)")
-    ru.add_argument("--fast", action="store_true", help="the in-process model on the stepped clock")
-    ru.add_argument("--quiet", action="store_true",
-                    help="no status line (on a terminal) or step lines (elsewhere) while the run goes on")
-    ru.add_argument("--log-precision", choices=LOG_PRECISIONS, help=LOG_PRECISION_HELP)
-    ru.add_argument("--fault", action="append", metavar="SPEC", help="emulator fault switch (see rig emulate)")
-    ru.add_argument("--faults", metavar="FILE", help="emulator fault switches from a YAML file (see rig emulate)")
-    ru.add_argument("--can-interface", default="socketcan", help="lab: python-can interface")
-    ru.add_argument("--can-channel", default="can0", help="lab: CAN channel")
-    ru.add_argument("--max-signal-age", type=float, default=0.1, help="oldest measurement the run accepts [s]")
-    ru.add_argument("--safe-wait", type=float, default=2400.0, metavar="S",
-                    help="after a safe stop, wait at most S seconds for the flywheels to slow down (default 2400)")
-    ru.add_argument("--overrun", choices=("skip", "catch_up"), default="skip",
-                    help="a late tick: skip the missed deadlines (count them) or run them back to back")
-    ru.add_argument("--max-overruns", type=int, default=0, metavar="N",
-                    help="abort after N consecutive overruns (default 0: never)")
-    ru.add_argument("--cpu", type=_cpu_arg, default="auto", metavar="N|auto|none",
-                    help="pin the loop to CPU N, the helpers off it (when permitted); default auto: the last "
-                         "CPU when there are two or more")
-    ru.add_argument("--fifo", type=int, default=0, metavar="PRIO",
-                    help="SCHED_FIFO at this priority and locked memory (when permitted; default off)")
-    ru.add_argument("--tick", choices=("compiled", "python"), default="compiled",
-                    help="wall clock: run the ticks in one compiled loop that returns to Python only for "
-                         "events (default), or tick by tick in Python (the reference; also where a stand "
-                         "or its supervisor has no kernels)")
-    ru.add_argument("--live", nargs="?", const="rrd", metavar="URL",
-                    help="decimated live traces to rerun: a headless LOG.rrd beside the log (default), "
-                         "or a viewer's gRPC URL (e.g. rerun+http://127.0.0.1:9876/proxy)")
-    ru.set_defaults(func=_cmd_run)
+    add_simulate_parser(sub).set_defaults(func=_cmd_simulate)
+    add_run_parser(sub).set_defaults(func=_cmd_run)
 
     r = sub.add_parser("review", help="summarise a run log (also a truncated one)")
     r.add_argument("log")
@@ -354,6 +233,10 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", required=True, help="PNG file to write")
     pl.set_defaults(func=_cmd_plot)
 
+    st = sub.add_parser("stands", help="list the registered stands (name, files, cyclograms)")
+    st.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    st.set_defaults(func=_cmd_stands)
+
     from rig.characterise_kes import add_characterise_parser
     add_characterise_parser(sub)
     from rig.compare import add_compare_parser
@@ -389,6 +272,11 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:          # e.g. `rig review LOG | head`
         sys.stderr.close()
         return 0
+
+
+def characterise_main(argv: list[str] | None = None) -> int:
+    """``rig characterise TARGET LOG...`` with ``argv`` starting at the target: the exit code."""
+    return main(["characterise", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -52,7 +52,8 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictBool
 
 from foundation.config_loader import load_model
 from foundation.errors import ConfigError
-from rig.kpis import is_bus_log, kpis, stand_inertias
+from foundation.stand_registry import stand_of_log
+from rig.kpis import is_bus_log, kpis
 from rig.mcap_log import LogData, read_log
 
 _DESCRIPTION = ("Tabulate the KPIs of runs, overlay chosen signals; with --baseline, mark KPIs beyond their "
@@ -192,9 +193,9 @@ def compare_logs(paths: list[str], baseline: str | None = None, rules: Rules | N
         info: dict[str, Any] = {"label": labels[i], "log": str(path), "kind": _kind(log),
                                 "baseline": bool(baseline) and i == 0, "truncated": bool(log.truncated),
                                 "completed": any(e["kind"] == "run_end" for e in log.events), "inertia": None}
-        if not is_bus_log(log) and "kes1/speed" in log.signal_names():
-            j_k1, j_em, src = stand_inertias(log)
-            info["inertia"] = {"kes1_shaft_kgm2": j_k1, "em_shaft_kgm2": j_em, "source": src}
+        kind = None if is_bus_log(log) else stand_of_log(log.metadata)
+        if kind is not None and kind.has("inertias"):
+            info["inertia"] = kind.part("inertias")(log)     # the inertias behind its energies
         runs.append(info)
     names: list[str] = []
     for v in values:
@@ -232,8 +233,8 @@ def format_table(result: dict[str, Any], rules: Rules | None = None) -> str:
         lines.append(f"  {r['label']:<16} {r['log']}  [{r['kind']}{'' if not notes else ', ' + ', '.join(notes)}]")
         if r["inertia"]:
             j = r["inertia"]
-            lines.append(f"  {'':<16} J_KES1 {j['kes1_shaft_kgm2']:g} kg·m², J_EM {j['em_shaft_kgm2']:g} kg·m² "
-                         f"from the {j['source']}")
+            js = ", ".join(f"{k.removesuffix('_kgm2')} {v:g} kg·m²" for k, v in j.items() if k.endswith("_kgm2"))
+            lines.append(f"  {'':<16} {js} from the {j['source']}")
     heads = [r["label"] + (" (base)" if r["baseline"] else "") for r in runs]
     cells = {n: [_cell(v) + marks.get((runs[i]["label"], n), "") for i, v in enumerate(vals)]
              for n, vals in table.items()}

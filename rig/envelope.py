@@ -4,67 +4,57 @@
 refuses (:class:`foundation.errors.CyclogramError`, exit code 2, with the step's
 file and line) a step that would command
 
-* a value outside the limits: ``valve/relief_setpoint`` above the stand's
-  ``limits.pressure_max_bar`` or the valve's ``setpoint_max_bar``;
-  ``a7v/displacement_setpoint`` outside the A7V's ``k_min .. k_max``;
-  ``em/speed_setpoint`` above ``limits.em_speed_max_rpm``; an on/off command
-  other than 0 or 1;
-* for the KES stand: ``drive/torque_setpoint`` beyond +- ``drive.max_torque_Nm``,
-  ``brake/torque_setpoint`` outside 0 .. ``brake.max_torque_Nm``,
-  ``vacuum/pressure_setpoint`` outside the pump's ultimate pressure .. atmosphere;
-* a ramp faster than the actuator follows: ``a7v/displacement_setpoint``
-  faster than the stroke limiter (``a7v.stroke_limiter_rate_per_s``),
-  ``em/speed_setpoint`` faster than the drive accelerates the EM shaft at its
-  current limit (``mu M_N / J_EM``).
+* a value outside the stand's limits, or an on/off command other than 0 or 1;
+* a ramp faster than the actuator follows.
+
+The limits are the stand's :class:`Envelope`, which its ``envelope`` part
+builds from the stand file (``stands/<stand>/envelope.py``).
 
 A ``set`` step is a step change: the actuators follow it at their own rate,
 which is what they are for; only ramps state a rate.
 """
 from __future__ import annotations
 
-import math
+from dataclasses import dataclass, field
+from typing import Mapping
 
-from models.stand_params import StandConfig
-from rig.cyclogram import Cyclogram, Step
 from foundation.errors import CyclogramError
+from rig.cyclogram import Cyclogram, Step
 
-__all__ = ["check_envelope", "command_ranges", "ramp_rates"]
+__all__ = ["Envelope", "check_envelope", "command_ranges", "envelope_of", "ramp_rates"]
 
-RPM = math.pi / 30.0
-_ON_OFF = ("em/enable", "valve/relief_active", "valve/px10_reverse", "valve/px06", "drive/enable")
+@dataclass(frozen=True)
+class Envelope:
+    """A stand's envelope, its ``envelope`` part (foundation/stand_registry.py) builds it from the stand file.
+
+    Attributes:
+        ranges: Command -> (lowest, highest [SI], where the bound comes from).
+        rates: Command -> (fastest ramp its actuator follows [SI/s], why).
+        on_off: Commands that are on/off: 0 or 1.
+        initial: Commands' values before the cyclogram sets them (a ramp's rate starts from here).
+    """
+
+    ranges: Mapping[str, tuple[float, float, str]]
+    rates: Mapping[str, tuple[float, str]] = field(default_factory=dict)
+    on_off: tuple[str, ...] = ()
+    initial: Mapping[str, float] = field(default_factory=dict)
 
 
-def _kes_ranges(cfg) -> dict[str, tuple[float, float, str]]:
-    """The KES stand's bounded commands: drive torque within its maximum (both signs), brake torque
-    within its maximum, housing pressure setpoint between the pump's ultimate pressure and atmosphere."""
-    m_d, m_b, va = cfg.drive.max_torque_Nm, cfg.brake.max_torque_Nm, cfg.vacuum
-    return {"drive/torque_setpoint": (-m_d, m_d, "drive.max_torque_Nm"),
-            "brake/torque_setpoint": (0.0, m_b, "brake.max_torque_Nm"),
-            "vacuum/pressure_setpoint": (va.ultimate_pressure_Pa, va.atmospheric_pressure_Pa,
-                                         "vacuum.ultimate_pressure_Pa .. vacuum.atmospheric_pressure_Pa"),
-            "drive/enable": (0.0, 1.0, "on/off: 0 or 1")}
+def envelope_of(cfg) -> Envelope:
+    """The envelope of the stand file ``cfg`` (its ``stand:`` names the stand)."""
+    from foundation.stand_registry import stand_kind
+
+    return stand_kind(cfg.stand).part("envelope")(cfg)
 
 
-def command_ranges(cfg: StandConfig) -> dict[str, tuple[float, float, str]]:
+def command_ranges(cfg) -> dict[str, tuple[float, float, str]]:
     """Allowed range of each bounded command (SI) and where the bound comes from."""
-    if getattr(cfg, "stand", "") == "kes":
-        return _kes_ranges(cfg)
-    p_max = min(cfg.limits.pressure_max_bar, cfg.relief_valve.setpoint_max_bar) * 1e5
-    out = {"valve/relief_setpoint": (0.0, p_max, "limits.pressure_max_bar / relief_valve.setpoint_max_bar"),
-           "a7v/displacement_setpoint": (cfg.a7v.k_min, cfg.a7v.k_max, "a7v.k_min .. a7v.k_max"),
-           "em/speed_setpoint": (0.0, cfg.limits.em_speed_max_rpm * RPM, "limits.em_speed_max_rpm")}
-    for name in _ON_OFF:
-        out[name] = (0.0, 1.0, "on/off: 0 or 1")
-    return out
+    return dict(envelope_of(cfg).ranges)
 
 
-def ramp_rates(cfg: StandConfig) -> dict[str, tuple[float, str]]:
+def ramp_rates(cfg) -> dict[str, tuple[float, str]]:
     """The fastest ramp each actuator follows [unit/s] and why."""
-    if getattr(cfg, "stand", "") == "kes":
-        return {}                 # the drive and brake follow any ramp within their 5/50 ms lags
-    a_em = cfg.em.poly_mu * cfg.em.nominal_torque_Nm / cfg.em.shaft_inertia_kgm2
-    return {"a7v/displacement_setpoint": (cfg.a7v.stroke_limiter_rate_per_s, "a7v.stroke_limiter_rate_per_s"),
-            "em/speed_setpoint": (a_em, "mu M_N / J_EM (the drive at its current limit)")}
+    return dict(envelope_of(cfg).rates)
 
 
 def _refuse(cyc: Cyclogram, step: Step | None, field: str, message: str, hint: str = "") -> CyclogramError:
@@ -73,11 +63,11 @@ def _refuse(cyc: Cyclogram, step: Step | None, field: str, message: str, hint: s
 
 
 def _check_value(cyc: Cyclogram, step: Step | None, field: str, name: str, value: float,
-                 ranges: dict[str, tuple[float, float, str]]) -> None:
-    if name not in ranges:
+                 env: Envelope) -> None:
+    if name not in env.ranges:
         return
-    lo, hi, why = ranges[name]
-    if name in _ON_OFF:
+    lo, hi, why = env.ranges[name]
+    if name in env.on_off:
         if value not in (0.0, 1.0):
             raise _refuse(cyc, step, field, f"{name} is on/off: 0 or 1, got {value:g}")
         return
@@ -87,18 +77,18 @@ def _check_value(cyc: Cyclogram, step: Step | None, field: str, name: str, value
                       "lower the target, or change the limit in the stand file if the stand allows it")
 
 
-def check_envelope(cyc: Cyclogram, cfg: StandConfig) -> None:
+def check_envelope(cyc: Cyclogram, cfg) -> None:
     """Raise :class:`CyclogramError` at the first step outside the envelope (see the module docstring)."""
-    ranges, rates = command_ranges(cfg), ramp_rates(cfg)
-    commands: dict[str, float] = {} if getattr(cfg, "stand", "") == "kes" else {
-        "a7v/displacement_setpoint": cfg.a7v.k_max}
+    env = envelope_of(cfg)
+    rates = env.rates
+    commands: dict[str, float] = dict(env.initial)
     for name, value in cyc.initial.items():
-        _check_value(cyc, None, f"initial.{name}", name, value, ranges)
+        _check_value(cyc, None, f"initial.{name}", name, value, env)
         commands[name] = value
     for step in cyc.steps:
         base = f"steps[{step.index}]"
         for name, value in step.targets.items():
-            _check_value(cyc, step, f"{base}.targets.{name}", name, value, ranges)
+            _check_value(cyc, step, f"{base}.targets.{name}", name, value, env)
             if step.action == "ramp" and name in rates and step.duration_s:
                 rate = abs(value - commands.get(name, 0.0)) / step.duration_s
                 limit, why = rates[name]

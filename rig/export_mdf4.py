@@ -32,7 +32,7 @@ from xml.sax.saxutils import escape
 
 import numpy as np
 
-from rig.export import safe_text, signal_columns
+from rig.export_columns import safe_text, signal_columns
 from rig.mcap_log import LogData
 
 __all__ = ["export_mdf4", "MDF_SUFFIX"]

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.export import channel_stems, safe_text, signal_columns
+from rig.export_columns import channel_stems, safe_text, signal_columns
 from rig.mcap_log import EVENTS_TOPIC, LogData
 
 __all__ = ["export_parquet", "PARQUET_COMPRESSIONS"]

@@ -25,7 +25,7 @@ what a characterisation has to cope with); its log has the same channels.
 """
 from __future__ import annotations
 
-import re
+import sys
 from pathlib import Path
 
 from rig.cyclogram import load_cyclogram
@@ -35,20 +35,8 @@ from rig.run import RunResult, run_cyclogram
 ROOT = Path(__file__).resolve().parent.parent
 KES_DBC = ROOT / "config" / "can" / "kes.dbc"
 KES_MAP = ROOT / "config" / "modbus" / "kes.yaml"
-_STAND_KEY = re.compile(r"^stand:\s*['\"]?kes['\"]?\s*(#.*)?$", re.MULTILINE)
 
-__all__ = ["is_kes_cyclogram", "run_kes_command", "simulate_kes"]
-
-
-def is_kes_cyclogram(path: str | Path) -> bool:
-    """True if the file's top-level ``stand:`` is ``kes`` -- a KES cyclogram or the KES stand file itself
-    (cheap: the first 64 kB, no YAML parse)."""
-    try:
-        with open(path, encoding="utf-8", errors="replace") as fh:
-            text = fh.read(65536)
-    except OSError:
-        return False
-    return _STAND_KEY.search(text) is not None
+__all__ = ["run_kes_command", "simulate_kes", "simulate_kes_command"]
 
 
 def _prepare(args):
@@ -129,7 +117,7 @@ def run_kes_command(args) -> RunResult:
     from realtime.wall_clock import OverrunPolicy
     from drivers.kes_stand_profile import kes_codec, load_kes_register_map
     from drivers.wire_stand import WireStand
-    from rig.run_setup import emulator_process
+    from rig.run_setup import compiled_tick, emulator_process
 
     overrun = OverrunPolicy(args.overrun, args.max_overruns)
     codec, rmap = kes_codec(KES_DBC), load_kes_register_map(KES_MAP)
@@ -137,7 +125,7 @@ def run_kes_command(args) -> RunResult:
     md = {"provenance": provenance(files), "run": {"kind": "kes"}}
     latch = Latch(args.stand, cfg.stand)
     latch.check()                             # a safe stop nobody acknowledged: exit 3 before anything starts
-    rt = dict(overrun=overrun, cpu=args.cpu, fifo_priority=args.fifo, compiled=getattr(args, "tick", "compiled") == "compiled")
+    rt = dict(overrun=overrun, cpu=args.cpu, fifo_priority=args.fifo, compiled=compiled_tick(args))
     if args.stand == "emulated":
         with emulator_process(stand_path, specs) as emu:
             md["run"] = {"stand": f"emulated KES stand (pid {emu['pid']})", "kind": "kes"}
@@ -153,9 +141,9 @@ def run_kes_command(args) -> RunResult:
         with stand:
             safety = _supervisor(cfg, stand, cyc, args.max_signal_age)
             res = run_cyclogram(stand, cyc, args.out, clock="wall", safety=safety, metadata=md, **rt, **common)
-    from rig.run_setup import _latched
+    from rig.run_setup import latch_after_trip
 
-    return _latched(latch, res)
+    return latch_after_trip(latch, res)
 
 
 def simulate_kes(args, progress=None) -> RunResult:
@@ -173,3 +161,22 @@ def simulate_kes(args, progress=None) -> RunResult:
                              metadata=md, stand_config=cfg, progress=progress,
                              log_precision=getattr(args, "log_precision", None),
                              safe_policy=KesSafeStopPolicy(cfg))
+
+
+def simulate_kes_command(args) -> int:
+    """``rig simulate`` of a KES cyclogram as parsed by the CLI; the exit code."""
+    from rig.run_console import steps_and_exit
+
+    args.safe_wait = 2400.0
+    if args.quiet or not sys.stderr.isatty() and not args.progress:
+        res = simulate_kes(args)
+    else:
+        from rich.progress import Progress, TextColumn, TimeElapsedColumn
+
+        with Progress(TextColumn("[bold]{task.fields[step]:<24}"), TextColumn("{task.completed:8.1f} s simulated"),
+                      TimeElapsedColumn(), transient=False) as bar:
+            task = bar.add_task("simulate", total=None, step="")
+            res = simulate_kes(args, progress=lambda t, step, *_: bar.update(task, completed=t, step=step))
+    print(f"wrote {res.log_path} ({res.log_path.stat().st_size / 1e6:.2f} MB): {res.sim_time_s:.1f} s simulated "
+          f"in {res.wall_time_s:.2f} s ({res.sim_time_s / max(res.wall_time_s, 1e-9):.0f}x real time), {res.reason}")
+    return steps_and_exit(res)

@@ -15,7 +15,9 @@ Every run:
   ``events/trips_count`` (kind ``trip``), ``events/step_timeouts_count``;
 * ``timing/late_ticks_count``, ``timing/lateness_p99_us`` if the log has ``/timing``.
 
-A stand run (``/measurements`` with ``kes1/speed``, ``/commands`` with the valves):
+A run on a registered stand: the stand's own ``kpis`` part (foundation/stand_registry.py).  On the
+A7V/ZM44 + KES stand (``stands/a7v_zm44_kes/kpis.py``; ``/measurements`` with ``kes1/speed``,
+``/commands`` with the valves):
 
 * ``kes1/speed_max_rad_s``, ``kes1/speed_final_rad_s``, ``em/speed_max_rad_s``;
 * per regime ``regime_a/...``, ``regime_b/...``: ``duration_s``,
@@ -32,14 +34,14 @@ A stand run (``/measurements`` with ``kes1/speed``, ``/commands`` with the valve
   ``energy/return_ratio`` = returned / gained.  The inertias (``kes1.shaft_inertia_kgm2``,
   ``em.shaft_inertia_kgm2``) come from the stand file the log's provenance names
   (``stand_config_path``), else from ``config/stands/a7v_zm44_kes.yaml``:
-  :func:`stand_inertias` says which;
+  :func:`stands.a7v_zm44_kes.kpis.stand_inertias` says which;
 * a bus-in-the-loop log (``/bus/measured``, ``/bus/predicted``) adds, per
   regime B step, ``hil/<step>/recovery_measured_ratio`` and
   ``hil/<step>/recovery_predicted_ratio`` (dE_KES / -dE_kin of
   :func:`rig.bus_hil_review.bus_hil_comparison`).
 
-A KES stand run (``/measurements`` with ``kes/speed`` and ``kes/shaft_torque``,
-:mod:`rig.kes_review`): ``kes/speed_max_rad_s``; the maxima of the bearing
+On the KES stand (``/measurements`` with ``kes/speed`` and ``kes/shaft_torque``,
+:func:`rig.kes_review.kes_kpis`): ``kes/speed_max_rad_s``; the maxima of the bearing
 temperatures (``_K``), the vibration (``_m_s``) and the housing pressure
 (``_Pa``); ``kes/energy_in_J`` and ``kes/energy_out_J`` (the measured shaft
 work into and out of the rotor), ``kes/round_trip_ratio`` = out / in, and
@@ -60,20 +62,13 @@ definitions of :mod:`rig.recovery_sweep` applied to the log's cumulative energy 
 from __future__ import annotations
 
 import math
-from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 
-from rig.bus_hil_review import bus_hil_comparison
-from foundation.config_loader import sha256_file
 from rig.mcap_log import ChannelData, LogData
 from rig.review import review_summary
 
-__all__ = ["kpis", "stand_inertias", "is_bus_log", "DEFAULT_STAND"]
-
-_ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_STAND = _ROOT / "config" / "stands" / "a7v_zm44_kes.yaml"
+__all__ = ["kpis", "is_bus_log", "finite", "put", "intervals", "value_at"]
 _MODE_II, _MODE_III = 2, 3          # models.bus_control_law.MODE_II / MODE_III
 
 
@@ -82,59 +77,21 @@ def is_bus_log(log: LogData) -> bool:
     return log.metadata.get("run", {}).get("kind") == "bus"
 
 
-def _inertias(path: str) -> tuple[float, float]:
-    st = Path(path).stat()
-    return _inertias_of(path, st.st_mtime_ns, st.st_size)
-
-
-@lru_cache(maxsize=16)
-def _inertias_of(path: str, _mtime_ns: int, _size: int) -> tuple[float, float]:
-    from rig.simulate import load_stand
-
-    cfg = load_stand(path)
-    return float(cfg.kes1.shaft_inertia_kgm2 or cfg.kes1.inertia_kgm2), float(cfg.em.shaft_inertia_kgm2)
-
-
-def stand_inertias(log: LogData) -> tuple[float, float, str]:
-    """``(J_KES1^Sigma, J_EM^Sigma, source)`` [kg·m²] for the energies of a stand run.
-
-    ``source`` names the file and whether it is the log's own stand file (and, if so, whether
-    its sha256 still matches the one recorded at the run) or the default stand file.
-    """
-    prov = log.metadata.get("provenance", {})
-    named = prov.get("stand_config_path")
-    if named:
-        p = Path(named)
-        if not p.is_absolute() and not p.exists():
-            p = _ROOT / p
-        if p.is_file():
-            try:
-                j_k1, j_em = _inertias(str(p))
-            except Exception:  # noqa: BLE001 - an unreadable stand file: the default, said in the source
-                pass
-            else:
-                same = prov.get("stand_config_sha256") in (None, sha256_file(p))
-                return j_k1, j_em, f"log's stand config {p.resolve()}" + ("" if same else " (changed since the run)")
-    j_k1, j_em = _inertias(str(DEFAULT_STAND))
-    why = f"{named} not usable" if named else "the log names no stand config"
-    return j_k1, j_em, f"default stand config {DEFAULT_STAND} ({why})"
-
-
-def _finite(x: np.ndarray) -> np.ndarray:
+def finite(x: np.ndarray) -> np.ndarray:
     return x[np.isfinite(x)]
 
 
-def _put(out: dict[str, float], name: str, value: float | None) -> None:
+def put(out: dict[str, float], name: str, value: float | None) -> None:
     if value is not None and math.isfinite(float(value)):
         out[name] = float(value)
 
 
 def _common(log: LogData, summary: dict, out: dict[str, float]) -> None:
-    _put(out, "duration_s", summary["duration_s"])
+    put(out, "duration_s", summary["duration_s"])
     seen: dict[str, int] = {}
     for ph in summary["phases"]:
         n = seen[ph["name"]] = seen.get(ph["name"], 0) + 1
-        _put(out, f"phase/{ph['name']}{'' if n == 1 else f'#{n}'}/duration_s", ph["duration_s"])
+        put(out, f"phase/{ph['name']}{'' if n == 1 else f'#{n}'}/duration_s", ph["duration_s"])
     kinds = [e["kind"] for e in log.events]
     out["events/supervisor_count"] = float(kinds.count("supervisor"))
     out["events/trips_count"] = float(kinds.count("trip"))
@@ -142,10 +99,10 @@ def _common(log: LogData, summary: dict, out: dict[str, float]) -> None:
     timing = summary["timing"]
     if timing.get("ticks"):
         out["timing/late_ticks_count"] = float(timing["late_ticks"])
-        _put(out, "timing/lateness_p99_us", timing["lateness_us"]["p99"])
+        put(out, "timing/lateness_p99_us", timing["lateness_us"]["p99"])
 
 
-def _intervals(mask: np.ndarray) -> list[tuple[int, int]]:
+def intervals(mask: np.ndarray) -> list[tuple[int, int]]:
     """``(first, last)`` row of each run of True in ``mask``."""
     idx = np.flatnonzero(mask)
     if idx.size == 0:
@@ -156,51 +113,10 @@ def _intervals(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(firsts.tolist(), lasts.tolist()))
 
 
-def _at(ch: ChannelData, name: str, t: float) -> float:
+def value_at(ch: ChannelData, name: str, t: float) -> float:
     """The value of ``name`` at the last row with time <= ``t`` (the first row before the log starts)."""
     i = max(int(np.searchsorted(ch.t, t + 1e-9, side="right")) - 1, 0)
     return float(ch[name][i])
-
-
-def _stand(log: LogData, out: dict[str, float]) -> None:
-    m, c = log.channels.get("/measurements"), log.channels.get("/commands")
-    if m is None or not len(m) or "kes1/speed" not in m.signals:
-        return
-    for name in ("kes1/speed", "em/speed"):
-        if name in m.signals and _finite(m[name]).size:
-            _put(out, f"{name}_max_rad_s", _finite(m[name]).max())
-    if _finite(m["kes1/speed"]).size:
-        _put(out, "kes1/speed_final_rad_s", _finite(m["kes1/speed"])[-1])
-    if c is None or not len(c) or not {"valve/relief_active", "valve/px10_reverse"} <= set(c.signals):
-        return
-    j_k1, j_em, _src = stand_inertias(log)
-    dt = float(np.median(np.diff(c.t))) if len(c) > 1 else 0.0
-    relief, rev = c["valve/relief_active"] > 0.5, c["valve/px10_reverse"] > 0.5
-    for regime, mask, speed, j, what in (("regime_a", relief & ~rev, "kes1/speed", j_k1, "kes1_energy_gained_J"),
-                                         ("regime_b", relief & rev, "em/speed", j_em, "em_shaft_energy_returned_J")):
-        spans = [(max(float(c.t[i0]) - dt, float(c.t[0])), float(c.t[i1])) for i0, i1 in _intervals(mask)]
-        if not spans:
-            continue
-        out[f"{regime}/duration_s"] = float(sum(t1 - t0 for t0, t1 in spans))
-        rows = np.zeros(len(m), bool)
-        for t0, t1 in spans:
-            rows |= (m.t > t0 + 1e-9) & (m.t <= t1 + 1e-9)
-        if "hst/pressure" in m.signals and _finite(m["hst/pressure"][rows]).size:
-            p = _finite(m["hst/pressure"][rows])
-            out[f"{regime}/pressure_max_Pa"], out[f"{regime}/pressure_mean_Pa"] = float(p.max()), float(p.mean())
-        if speed in m.signals:
-            _put(out, f"{regime}/{what}",
-                 sum(0.5 * j * (_at(m, speed, t1) ** 2 - _at(m, speed, t0) ** 2) for t0, t1 in spans))
-    gained, returned = out.get("regime_a/kes1_energy_gained_J"), out.get("regime_b/em_shaft_energy_returned_J")
-    if gained and returned is not None and gained > 0:
-        out["energy/return_ratio"] = returned / gained
-
-
-def _hil(log: LogData, out: dict[str, float]) -> None:
-    cmp = bus_hil_comparison(log)
-    for st in (cmp or {}).get("steps", []):
-        for key in ("recovery_measured", "recovery_predicted"):
-            _put(out, f"hil/{st['step']}/{key}_ratio", st.get(key))
 
 
 def _channel_of(log: LogData, name: str) -> ChannelData | None:
@@ -218,24 +134,24 @@ def _increments(log: LogData, name: str, mode_ch: ChannelData | None, modes: tup
             return None
         j = np.clip(np.searchsorted(mode_ch.t, ch.t[1:] + 1e-9, side="right") - 1, 0, len(mode_ch) - 1)
         d = d[np.isin(np.rint(mode_ch["bus/mode"][j]), modes)]
-    d = _finite(d)
+    d = finite(d)
     return float(d.sum())
 
 
 def _bus(log: LogData, out: dict[str, float]) -> None:
     m = _channel_of(log, "vehicle/speed")
     if m is not None:
-        _put(out, "bus/vehicle_speed_max_m_s", _finite(m["vehicle/speed"]).max(initial=0.0))
+        put(out, "bus/vehicle_speed_max_m_s", finite(m["vehicle/speed"]).max(initial=0.0))
     dist = _channel_of(log, "vehicle/distance")
-    if dist is not None and _finite(dist["vehicle/distance"]).size:
-        x = _finite(dist["vehicle/distance"])
+    if dist is not None and finite(dist["vehicle/distance"]).size:
+        x = finite(dist["vehicle/distance"])
         out["bus/distance_m"] = float(x[-1] - x[0])
-    _put(out, "bus/ice_energy_J", _increments(log, "energy/input/ice", None, None))
+    put(out, "bus/ice_energy_J", _increments(log, "energy/input/ice", None, None))
     mode_ch = _channel_of(log, "bus/mode")
     launch = _increments(log, "kes/energy_out", mode_ch, (_MODE_II,))
     e_in = _increments(log, "kes/energy_in", mode_ch, (_MODE_III,))
     e_out = _increments(log, "kes/energy_out", mode_ch, (_MODE_III,))
-    _put(out, "bus/kes_energy_launch_J", launch)
+    put(out, "bus/kes_energy_launch_J", launch)
     if e_in is not None and e_out is not None:
         out["bus/kes_energy_recovered_J"] = e_in - e_out
         if launch and launch > 0:
@@ -251,13 +167,12 @@ def kpis(log: LogData) -> dict[str, float]:
     summary = review_summary(log)
     out: dict[str, float] = {}
     _common(log, summary, out)
-    from rig.kes_review import is_kes_log, kes_kpis
-
     if is_bus_log(log):
         _bus(log, out)
-    elif is_kes_log(log):
-        kes_kpis(log, out)
-    else:
-        _stand(log, out)
-        _hil(log, out)
+        return out
+    from foundation.stand_registry import stand_of_log
+
+    kind = stand_of_log(log.metadata)
+    if kind is not None and kind.has("kpis"):
+        kind.part("kpis")(log, out)        # the stand's own KPIs
     return out

@@ -154,8 +154,8 @@ def environment(log: LogData) -> dict:
 def logged_run_args(command: str, overrides: dict) -> tuple[argparse.Namespace, bool]:
     """The logged ``rig run`` command line read back by the current parser (its defaults if it cannot
     be, e.g. a run started in-process), with ``overrides``; and whether it was read."""
-    from rig.cli import build_parser
-    tok, parser, parsed = command.split(), build_parser(), None
+    from rig.run_args import run_parser
+    tok, parser, parsed = command.split(), run_parser(), None
     if "run" in tok:
         with contextlib.redirect_stderr(io.StringIO()):
             try:

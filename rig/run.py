@@ -215,7 +215,7 @@ def run_cyclogram(stand: Stand, cyc: Cyclogram, out: str | Path | None, *, clock
     md = dict(metadata or {})
     md.setdefault("run", {})
     pol = overrun or OverrunPolicy()
-    md["run"] = {**md["run"], "clock": clock, "dt_s": repr(dt), "cyclogram": cyc.name,
+    md["run"] = {**md["run"], "clock": clock, "dt_s": repr(dt), "cyclogram": cyc.name, "stand_kind": cyc.stand,
                  "overrun_policy": f"{pol.mode}, abort after {pol.max_consecutive or 'never'}",
                  "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                  "command": " ".join(sys.argv), "log_precision": log_precision or "default"}

@@ -118,3 +118,10 @@ def _fastest_rpm(label: str) -> float | None:
                 continue
             best = v if best is None else max(best, v)
     return best
+
+
+def steps_and_exit(res) -> int:
+    """Print how each step ended; exit code 0, or 1 when a step failed or the run tripped."""
+    for s in res.steps_done:
+        print(f"  {s['name']:<16} {s['t_start']:8.3f} .. {s['t_end']:8.3f} s  ({s['end']})")
+    return 0 if res.ok else 1

@@ -187,6 +187,7 @@ def simulate(cyclogram_path: str | Path, out: str | Path, *, stand_config: str |
     metadata = {
         "provenance": provenance({"stand_config": stand_path, "cyclogram": cyc.path}),
         "run": {"clock": clock.name, "dt_s": repr(dt), "cyclogram": cyc.name, "stand": cfg.stand,
+                "stand_kind": cfg.stand,
                 "started_utc": started, "command": " ".join(sys.argv),
                 "compensator_setpoint_Pa": repr(model.compensator_setpoint_Pa),
                 "log_precision": log_precision or "default"},
@@ -274,3 +275,31 @@ def cyclogram_horizon_s(path: str | Path) -> float:
         total += (s.duration_s if s.duration_s is not None else (s.timeout_s or 0.0))
     return total
 
+
+def simulate_command(args) -> int:
+    """``rig simulate`` of an A7V/ZM44 + KES stand cyclogram as parsed by the CLI: a progress bar on a
+    terminal, a line on the log written, how each step ended; the exit code."""
+    from rig.run_console import steps_and_exit
+
+    horizon = cyclogram_horizon_s(args.cyclogram)
+    if args.quiet or not sys.stderr.isatty() and not args.progress:
+        res = simulate(args.cyclogram, args.out, stand_config=args.stand_config, dt=args.dt,
+                       log_precision=args.log_precision)
+    else:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        with Progress(TextColumn("[bold]{task.fields[step]:<16}"), BarColumn(),
+                      TextColumn("{task.completed:7.1f} s simulated"), TimeElapsedColumn(),
+                      transient=False) as bar:
+            task = bar.add_task("simulate", total=horizon or None, step="")
+
+            def progress(t: float, step: str) -> None:
+                bar.update(task, completed=t, step=step)
+
+            res = simulate(args.cyclogram, args.out, stand_config=args.stand_config, dt=args.dt,
+                           progress=progress, log_precision=args.log_precision)
+            bar.update(task, total=res.sim_time_s, completed=res.sim_time_s)
+    print(f"wrote {res.log_path} ({res.log_path.stat().st_size / 1e6:.2f} MB): "
+          f"{res.sim_time_s:.1f} s simulated in {res.wall_time_s:.2f} s "
+          f"({res.realtime_factor:.0f}x real time), {res.reason}")
+    return steps_and_exit(res)

@@ -49,7 +49,7 @@ class _Harness:
         import can
 
         from drivers.can_codec import CanCodec
-        from rig.run_setup import DEFAULT_DBC
+        from rig.a7v_run import DEFAULT_DBC
 
         self.codec = CanCodec(DEFAULT_DBC)
         self.bus = can.Bus(interface="rig_unix", channel=channel, rescan_s=0.05)

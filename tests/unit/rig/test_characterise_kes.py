@@ -25,7 +25,8 @@ import numpy as np
 import pytest
 
 from models.bus_params import load_bus_config, to_vector, P_KES_A, P_KES_B, P_KES_C, P_J_KES
-from rig.characterise_kes import main, write_kes_parameters
+from rig.characterise_kes import write_kes_parameters
+from rig.cli import characterise_main as main
 from foundation.errors import ConfigError
 from rig.kes_fit import KesFitError, Segment, fit_kes_losses
 

@@ -11,7 +11,8 @@ from rig.compare import (DEFAULT_TOLERANCES, Tolerance, find_deviations, load_to
                          run_compare_command, tolerance_for)
 from foundation.config_loader import sha256_file
 from foundation.errors import ConfigError
-from rig.kpis import DEFAULT_STAND, kpis, stand_inertias
+from rig.kpis import kpis
+from stands.a7v_zm44_kes.kpis import DEFAULT_STAND, stand_inertias
 from rig.mcap_log import LogWriter, read_log
 
 J_KES1, J_EM = 1.205, 0.145          # config/stands/a7v_zm44_kes.yaml: kes1/em shaft_inertia_kgm2
