@@ -75,7 +75,7 @@ from drivers.modbus_map import RegisterMap
 from drivers.wire_inline import copy_pair
 from drivers.wire_io import INTAKE_COUNTERS
 
-from rig.analytics import ANALYTICS_OFF_ENV, disable_usage_analytics  # noqa: E402,F401  (re-exported)
+from foundation.analytics import ANALYTICS_OFF_ENV, disable_usage_analytics  # noqa: E402,F401  (re-exported)
 
 #: interfaces whose receive filters python-can applies in software: the child reads them unfiltered
 UNFILTERED_INTERFACES = ("rig_unix",)
@@ -186,7 +186,7 @@ class ProcessIO:
         can_signals: Order of the CAN table.
         mb_commands: Modbus commands the loop may write (the mailbox).
         start_timeout_s: Longest wait for the child to import and open the bus [s].
-        signal_specs: The signal table the DBC maps to (a stand other than the A7V stand, e.g.
+        signal_specs: The signal table the DBC maps to (the stand profile's, e.g.
             ``KES_STAND_SIGNALS``); ``None``: the A7V stand's.  The parent checked the contract.
     """
 

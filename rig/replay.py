@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 from rig.mcap_reader import ChannelData, LogData, read_log
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -82,7 +82,7 @@ def load_tolerance(path: str | None, defaults: dict) -> Tolerance:
     tol = Tolerance(defaults, str(path or "default"))
     if path is None:
         return tol
-    from rig.config_loader import load_yaml
+    from foundation.config_loader import load_yaml
     data, lines = load_yaml(path)
     sigs, ign = data.pop("signals", {}), data.pop("ignore", [])
     tol.base.update(_settings(data, _KEYS, path, lines, ()))
@@ -120,7 +120,7 @@ REQUIRED = {"bus": ("scenario", "vehicle_config"), "simulate": ("stand_config", 
 def resolve_inputs(log: LogData, kind: str) -> list[dict]:
     """Every logged input file: where it is now (a relative path: from the current directory, the
     checkout, the log's directory) and its sha256 then and now.  ConfigError: a file missing."""
-    from rig.config_loader import sha256_file
+    from foundation.config_loader import sha256_file
     prov = log.metadata.get("provenance", {})
     keys = [k[:-5] for k in prov if k.endswith("_path") and k[:-5] + "_sha256" in prov]
     for key in REQUIRED[kind]:
@@ -154,8 +154,8 @@ def environment(log: LogData) -> dict:
 def logged_run_args(command: str, overrides: dict) -> tuple[argparse.Namespace, bool]:
     """The logged ``rig run`` command line read back by the current parser (its defaults if it cannot
     be, e.g. a run started in-process), with ``overrides``; and whether it was read."""
-    from rig.cli import build_parser
-    tok, parser, parsed = command.split(), build_parser(), None
+    from rig.run_args import run_parser
+    tok, parser, parsed = command.split(), run_parser(), None
     if "run" in tok:
         with contextlib.redirect_stderr(io.StringIO()):
             try:

@@ -34,9 +34,9 @@ from models.stand_model import COLUMNS, GROUPS, StandModel
 from models.stand_params import StandConfig
 from realtime.clock import TIMING_SIGNALS, SteppedClock, TimingRecorder
 from realtime.condition_kernel import lower
-from rig.config_loader import load_model, sha256_file
+from foundation.config_loader import load_model, sha256_file
 from rig.cyclogram import Cyclogram, Step, load_cyclogram
-from rig.errors import ConfigError
+from foundation.errors import ConfigError
 from rig.log_process import ChannelSpec, LogProcess
 
 BLOCK_TICKS = 2000
@@ -68,7 +68,7 @@ def resolve_stand_config(cyc: Cyclogram, stand_config: str | Path | None) -> Pat
 def check_stand_matches(cyc: Cyclogram, stand_path: Path, cfg: StandConfig) -> None:
     """ConfigError at the cyclogram's ``stand:`` line when it names another stand than the stand file."""
     if cyc.stand != cfg.stand:
-        from rig.config_loader import load_yaml
+        from foundation.config_loader import load_yaml
 
         _data, lines = load_yaml(cyc.path)
         raise ConfigError(str(cyc.path), lines.line(("stand",)), "stand",
@@ -82,7 +82,7 @@ def load_stand(path: str | Path) -> StandConfig:
     cfg = load_model(path, StandConfig)
     bad = check_consistency(cfg)
     if bad:
-        from rig.config_loader import load_yaml
+        from foundation.config_loader import load_yaml
 
         _data, lines = load_yaml(path)
         fld, msg = bad[0]
@@ -187,6 +187,7 @@ def simulate(cyclogram_path: str | Path, out: str | Path, *, stand_config: str |
     metadata = {
         "provenance": provenance({"stand_config": stand_path, "cyclogram": cyc.path}),
         "run": {"clock": clock.name, "dt_s": repr(dt), "cyclogram": cyc.name, "stand": cfg.stand,
+                "stand_kind": cfg.stand,
                 "started_utc": started, "command": " ".join(sys.argv),
                 "compensator_setpoint_Pa": repr(model.compensator_setpoint_Pa),
                 "log_precision": log_precision or "default"},
@@ -274,3 +275,31 @@ def cyclogram_horizon_s(path: str | Path) -> float:
         total += (s.duration_s if s.duration_s is not None else (s.timeout_s or 0.0))
     return total
 
+
+def simulate_command(args) -> int:
+    """``rig simulate`` of an A7V/ZM44 + KES stand cyclogram as parsed by the CLI: a progress bar on a
+    terminal, a line on the log written, how each step ended; the exit code."""
+    from rig.run_console import steps_and_exit
+
+    horizon = cyclogram_horizon_s(args.cyclogram)
+    if args.quiet or not sys.stderr.isatty() and not args.progress:
+        res = simulate(args.cyclogram, args.out, stand_config=args.stand_config, dt=args.dt,
+                       log_precision=args.log_precision)
+    else:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        with Progress(TextColumn("[bold]{task.fields[step]:<16}"), BarColumn(),
+                      TextColumn("{task.completed:7.1f} s simulated"), TimeElapsedColumn(),
+                      transient=False) as bar:
+            task = bar.add_task("simulate", total=horizon or None, step="")
+
+            def progress(t: float, step: str) -> None:
+                bar.update(task, completed=t, step=step)
+
+            res = simulate(args.cyclogram, args.out, stand_config=args.stand_config, dt=args.dt,
+                           progress=progress, log_precision=args.log_precision)
+            bar.update(task, total=res.sim_time_s, completed=res.sim_time_s)
+    print(f"wrote {res.log_path} ({res.log_path.stat().st_size / 1e6:.2f} MB): "
+          f"{res.sim_time_s:.1f} s simulated in {res.wall_time_s:.2f} s "
+          f"({res.realtime_factor:.0f}x real time), {res.reason}")
+    return steps_and_exit(res)
