@@ -8,7 +8,7 @@ wrong numbers or corrupts memory (seen here: "double free or corruption"
 after the ROS2 scratch buffer changed shape).
 
 :func:`configure` therefore points numba at a cache directory named after a
-hash of every Python source of the six packages (``rig-<sha256[:16]>``
+hash of every Python source of the seven packages (``rig-<sha256[:16]>``
 under ``$NUMBA_CACHE_DIR``, or under ``$XDG_CACHE_HOME/rig/numba``, default
 ``~/.cache/rig/numba``, when that is not set; if that cannot be created,
 numba's own default stays).  Any change of the sources gives a fresh
@@ -28,7 +28,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("foundation", "models", "realtime", "rig", "sim_hw", "drivers")
+PACKAGES = ("foundation", "models", "realtime", "rig", "sim_hw", "drivers", "stands")
 PREFIX = "rig-"
 
 

@@ -29,6 +29,12 @@ the stand lacks says so, exit code 2):
 ``envelope``        ``(cfg) -> rig.envelope.Envelope``: what a cyclogram may command
 ``kpis``            ``(log, out)``: adds the stand run's KPIs to ``out`` (rig/kpis.py)
 ``inertias``        ``(log) -> dict or None``: the inertias behind its energies (``rig compare``)
+``report``          ``(log, summary, phases) -> rig.report.StandSections``: its sections of the HTML report
+``plot``            ``(log, out) -> path``: ``rig plot`` of one of its logs (a PNG)
+``replay_kind``     ``(run metadata) -> (kind, label)``: which stepped run wrote a log (``rig replay``)
+``replay_stepped``  ``(kind, log, files, out, precision) -> notes``: that run again into ``out``
+``replay_wall``     ``(log, files, n, dt, plant_ticks) -> (measurements, tolerances, notes)``: the model
+                    driven by a wall-clock log's own commands
 =================== ==========================================================
 """
 from __future__ import annotations

@@ -101,8 +101,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
+    from foundation.stand_registry import stand_of_log
     from rig.mcap_log import read_log
-    from rig.plots import plot_stand_run
 
     log = _read(args.log, read_log)
     if log.metadata.get("run", {}).get("kind") == "bus":
@@ -110,8 +110,10 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
         print(f"wrote {plot_bus_log(args.log, args.out)}")
         return 0
-    path = plot_stand_run(log, args.out)
-    print(f"wrote {path}")
+    kind = stand_of_log(log.metadata)
+    if kind is None:
+        raise ConfigError(args.log, None, "metadata.run", "no registered stand wrote this log: nothing to plot it with")
+    print(f"wrote {kind.part('plot')(log, args.out)}")
     return 0
 
 

@@ -1,14 +1,15 @@
 """``rig replay LOG``: run a log's cyclogram again on the current models and compare with the log.
 
 The run comes from the log's metadata (``run``: clock, dt, cyclogram, command; ``provenance``:
-files and their sha256, git revision, packages): ``rig simulate`` -> :func:`rig.simulate.simulate`;
-``rig run --fast`` -> :func:`rig.run_setup.run_command` (the logged command line read back by
-the current parser); ``run.kind: bus`` -> :func:`rig.bus_simulate.simulate_bus`.  A wall-clock
-log (emulated or lab stand) cannot be bit-exact: :class:`drivers.model_stand.ModelStand`, from its
-initial state, is driven by the log's own ``/commands`` row by row, advanced by the plant time from
-the log's ``t`` (the tick's deadline: skipped deadlines are gaps in it) and its ``/timing`` lateness,
-and compared within tolerance; in a log written before ``t`` was the deadline (no ``run.t_axis``,
-``t`` counts the ticks run) the skipped deadlines are inferred from ``/timing``.
+files and their sha256, git revision, packages); ``run.kind: bus`` ->
+:func:`rig.bus_simulate.simulate_bus`, a stand's log -> that stand's ``replay_stepped`` part (e.g.
+``stands/a7v_zm44_kes/replay.py``: ``rig simulate`` again, or ``rig run --fast`` with the logged command
+line read back by the current parser).  A wall-clock log (emulated or lab stand) cannot be
+bit-exact: the stand's ``replay_wall`` part drives its model from its initial state by the log's own
+``/commands`` row by row, advanced by the plant time from the log's ``t`` (the tick's deadline:
+skipped deadlines are gaps in it) and its ``/timing`` lateness (:func:`plant_periods`), and it is
+compared within tolerance; in a log written before ``t`` was the deadline (no ``run.t_axis``, ``t``
+counts the ticks run) the skipped deadlines are inferred from ``/timing``.
 
 Bit-exact (every signal and ``t`` ``np.array_equal``, same rows): the same.  Else, with the log's
 own inputs (sha256 of every file, git revision of a clean tree, packages, Python): diverged; with
@@ -100,21 +101,33 @@ def load_tolerance(path: str | None, defaults: dict) -> Tolerance:
 
 
 # ----------------------------------------------------------------------------- which run, which files
-def log_kind(log: LogData) -> str:
-    """"bus", "simulate", "run_fast", "kes" (a stepped KES stand run) or "wall" from the log's run record."""
+def log_kind(log: LogData) -> tuple[str, str]:
+    """``("bus", ...)``, ``("wall", ...)`` or the stand's name for its stepped run (its ``replay_kind`` part,
+    e.g. ``"simulate"``, ``"run_fast"``), with how a report says it, from the log's run record."""
     run = log.metadata.get("run", {})
-    if run.get("kind") != "bus" and run.get("clock") not in ("wall", "stepped"):
+    if run.get("kind") == "bus":
+        return "bus", "bus scenario"
+    if run.get("clock") not in ("wall", "stepped"):
         raise ConfigError(str(log.path), None, "metadata.run.clock", f"unknown clock {run.get('clock')!r}")
-    if run.get("kind") == "kes" and run.get("clock") == "stepped":
-        return "kes"
-    return ("bus" if run.get("kind") == "bus" else "wall" if run.get("clock") == "wall"
-            else "run_fast" if run.get("stand", "").startswith("model") else "simulate")
+    if run.get("clock") == "wall":
+        return "wall", "wall-clock run"
+    return log_stand(log).part("replay_kind")(run)
+
+
+def log_stand(log: LogData):
+    """The registered stand that wrote the log (foundation/stand_registry.py); ConfigError if none."""
+    from foundation.stand_registry import stand_of_log
+
+    kind = stand_of_log(log.metadata)
+    if kind is None:
+        raise ConfigError(str(log.path), None, "metadata.run", "no registered stand wrote this log")
+    return kind
 
 
 #: files a replay cannot do without (a wall-clock replay needs only the stand; others it checks if present)
-REQUIRED = {"bus": ("scenario", "vehicle_config"), "simulate": ("stand_config", "cyclogram"),
-            "run_fast": ("stand_config", "cyclogram"), "kes": ("stand_config", "cyclogram"),
-            "wall": ("stand_config",)}
+REQUIRED = {"bus": ("scenario", "vehicle_config"), "wall": ("stand_config",)}
+#: a stand's stepped run
+REQUIRED_STEPPED = ("stand_config", "cyclogram")
 
 
 def resolve_inputs(log: LogData, kind: str) -> list[dict]:
@@ -123,7 +136,7 @@ def resolve_inputs(log: LogData, kind: str) -> list[dict]:
     from foundation.config_loader import sha256_file
     prov = log.metadata.get("provenance", {})
     keys = [k[:-5] for k in prov if k.endswith("_path") and k[:-5] + "_sha256" in prov]
-    for key in REQUIRED[kind]:
+    for key in REQUIRED.get(kind, REQUIRED_STEPPED):
         if key not in keys:
             raise ConfigError(str(log.path), None, f"metadata.provenance.{key}_path",
                               f"the log does not record its {key.replace('_', ' ')} file")
@@ -132,7 +145,7 @@ def resolve_inputs(log: LogData, kind: str) -> list[dict]:
         logged = Path(prov[key + "_path"])
         tried = [logged] if logged.is_absolute() else [Path.cwd() / logged, ROOT / logged, log.path.parent / logged]
         found = next((p for p in tried if p.is_file()), None)
-        if found is None and (kind != "wall" or key in REQUIRED[kind]):
+        if found is None and (kind != "wall" or key in REQUIRED.get(kind, REQUIRED_STEPPED)):
             raise ConfigError(str(logged), None, f"provenance.{key}_path", f"the {key.replace('_', ' ')} of "
                               f"{log.path} is missing (looked at {', '.join(map(str, tried))})")
         now = sha256_file(found) if found else None
@@ -169,41 +182,23 @@ def logged_run_args(command: str, overrides: dict) -> tuple[argparse.Namespace, 
 
 
 def replay_stepped(kind: str, log: LogData, files: dict[str, str], out: Path) -> list[str]:
-    """Run it again into ``out``; notes on what may differ."""
-    run, notes = log.metadata.get("run", {}), []
+    """Run it again into ``out`` (the bus model, or the stand's ``replay_stepped`` part); notes on what may
+    differ."""
+    run = log.metadata.get("run", {})
     precision = run.get("log_precision") if run.get("log_precision") in ("float32", "float64") else None
-    if kind == "bus":
-        from rig.bus_scenario import load_bus_scenario
-        from rig.bus_simulate import simulate_bus
-        veh = load_bus_scenario(files["scenario"]).vehicle_path
-        if Path(veh).resolve() != Path(files["vehicle_config"]).resolve():
-            notes.append(f"the scenario now names the vehicle {veh}, the log {files['vehicle_config']}")
-        simulate_bus(files["scenario"], out, progress=False, log_precision=precision)
-    elif kind == "kes":             # rig simulate and rig run --fast of a KES cyclogram: the same stepped run
-        from rig.kes_run import simulate_kes
-        args, _ok = logged_run_args(run.get("command", ""), {})
-        if args.fault or args.faults:
-            notes.append("fault switches of the logged command are not replayed: " + " ".join(
-                (args.fault or []) + [args.faults or ""]))
-        simulate_kes(argparse.Namespace(cyclogram=files["cyclogram"], out=str(out), stand_config=files["stand_config"],
-                                        log_precision=precision, safe_wait=2400.0))
-    elif kind == "simulate":
-        from rig.simulate import simulate
-        simulate(files["cyclogram"], out, stand_config=files["stand_config"], dt=float(run.get("dt_s", 1e-3)),
-                 log_precision=precision)
-    else:
-        from rig.run_setup import run_command
-        args, ok = logged_run_args(run.get("command", ""), {"cyclogram": files["cyclogram"], "out": str(out),
-                                   "stand_config": files["stand_config"], "fast": True, "live": None})
-        if not ok:
-            notes.append("the logged command line could not be read back: `rig run` options at their defaults")
-        if args.fault or args.faults:
-            notes.append("fault switches of the logged command: " + " ".join((args.fault or []) + [args.faults or ""]))
-        run_command(args)
+    if kind != "bus":
+        return log_stand(log).part("replay_stepped")(kind, log, files, out, precision)
+    from rig.bus_scenario import load_bus_scenario
+    from rig.bus_simulate import simulate_bus
+    notes = []
+    veh = load_bus_scenario(files["scenario"]).vehicle_path
+    if Path(veh).resolve() != Path(files["vehicle_config"]).resolve():
+        notes.append(f"the scenario now names the vehicle {veh}, the log {files['vehicle_config']}")
+    simulate_bus(files["scenario"], out, progress=False, log_precision=precision)
     return notes
 
 
-def _plant_periods(log: LogData, n: int, dt: float) -> np.ndarray:
+def plant_periods(log: LogData, n: int, dt: float) -> np.ndarray:
     """How many plant ticks a wall-clock stand ran before each of the log's first ``n`` reads: up to the
     read's deadline (its ``t``, skipped deadlines included) plus the tick's lateness (from ``/timing``)."""
     run, timing = log.metadata["run"], log.channels.get("/timing")
@@ -222,95 +217,14 @@ def _plant_periods(log: LogData, n: int, dt: float) -> np.ndarray:
 
 
 def replay_wall(log: LogData, files: dict) -> tuple[dict[str, ChannelData], dict[str, dict], list[str]]:
-    """The stand model driven by the log's own /commands: its /measurements, per-signal tolerances, notes."""
-    from drivers.model_stand import ModelStand
-    from rig.simulate import load_stand
-    meas, cmds, timing = (log.channels.get(t) for t in ("/measurements", "/commands", "/timing"))
+    """The stand's model driven by the log's own /commands (its ``replay_wall`` part): its /measurements,
+    per-signal tolerances, notes."""
+    meas, cmds = (log.channels.get(t) for t in ("/measurements", "/commands"))
     if meas is None or cmds is None or len(cmds) == 0:
         raise ConfigError(str(log.path), None, "/commands", "a wall-clock log needs /measurements and /commands")
     run = log.metadata["run"]
     dt, n = float(run.get("dt_s", 1e-3)), min(len(meas), len(cmds))
-    period = _plant_periods(log, n, dt)
-    if run.get("kind") == "kes":
-        return _replay_wall_kes(log, n, dt, period)
-    stand = ModelStand(load_stand(files["stand_config"]), dt)
-    names = [s.name for s in stand.measured]
-    cmd_names = [c for c in cmds.signals if c in {s.name for s in stand.commands}]
-    cmd_vals = cmds.values[:n, [cmds.signals.index(c) for c in cmd_names]]
-    values = np.empty((n, len(names)))
-    with stand:
-        stand.activate()
-        for k in range(n):
-            values[k] = stand.read(0.0, period[k] * dt).table.values
-            stand.write(0.0, dt, dict(zip(cmd_names, cmd_vals[k].tolist())))
-    rep = {"/measurements": ChannelData("/measurements", names, dict(meas.units), meas.t[:n].copy(),
-                                        meas.as_stored(values), meas.precision)}
-    per: dict[str, dict] = {}
-    with contextlib.suppress(ConfigError, OSError):
-        from drivers.can_codec import CanCodec
-        codec = CanCodec(files.get("dbc") or ROOT / "config" / "can" / "a7v_zm44_kes.dbc")
-        for name in names:
-            with contextlib.suppress(KeyError):
-                sig = codec.signal(name)
-                per[name] = {"quantum": sig.resolution_si,
-                             "frame_ticks": int(math.ceil((codec.cycle_time_s(sig.frame) or 0.0) / dt))}
-    notes = [f"wall clock: the stand model driven open loop by the log's own /commands from its initial state, "
-             f"{int(period.sum() - n)} extra plant ticks for late and skipped ticks; not replayed: stalls of the "
-             "stand side, its I/O controller, emulator fault switches"]
-    args, _ok = logged_run_args(run.get("command", ""), {})
-    if args.fault or args.faults:
-        notes.append("the logged run had emulator fault switches: not replayed, expect divergence")
-    return rep, per, notes
-
-
-def _replay_wall_kes(log: LogData, n: int, dt: float, period: np.ndarray
-                     ) -> tuple[dict[str, ChannelData], dict[str, dict], list[str]]:
-    """A KES stand's wall-clock log: the KES model driven open loop by the log's own /commands, advanced by
-    the plant ticks of :func:`_plant_periods`, from the log's first measured state."""
-    from models.kes_stand_model import COL, COMMANDS, KesStandModel
-    from rig.kes_review import COMPARED, _cfg, _first
-
-    meas, cmds = log.channels["/measurements"], log.channels["/commands"]
-    cfg = _cfg(log)
-    model = KesStandModel(cfg, dt)
-    t_amb = cfg.bearings.ambient_temperature_K
-    model.reset(max(_first(meas, "kes/speed", 0.0), 0.0), _first(meas, "kes/housing_pressure", None)
-                if "kes/housing_pressure" in meas.signals else None,
-                (_first(meas, "kes/bearing_temp_de", t_amb), _first(meas, "kes/bearing_temp_nde", t_amb)))
-    names = [nm for nm, _s, _u in COMPARED if nm in meas.signals]
-    cols = [COL[nm] for nm in names]
-    cmd_names = [c for c in COMMANDS if c in cmds.signals]
-    cmd_vals = np.nan_to_num(cmds.values[:n, [cmds.signals.index(c) for c in cmd_names]])
-    values = np.empty((n, len(names)))
-    row = model.initial_row()
-    buf = np.zeros((max(int(period.max(initial=1)), 1), len(COL)))
-    for k in range(n):
-        if period[k] > 0:
-            row = model.advance(int(period[k]), out=buf)[-1]
-        values[k] = row[cols]
-        model.set_inputs(dict(zip(cmd_names, cmd_vals[k].tolist())))    # the row's commands: from the next tick
-    rep = {"/measurements": ChannelData("/measurements", names, dict(meas.units), meas.t[:n].copy(),
-                                        meas.as_stored(values), meas.precision)}
-    # per signal: 6 sigma of the sensor's noise plus a bit of the DBC and of the sensor (the model has neither),
-    # and the signal's frame period as lag
-    from drivers.kes_stand_profile import kes_codec
-    from models.kes_stand_params import load_kes_stand_config, sensor_noise
-    from rig.kes_review import _stand_file
-
-    noise = sensor_noise(load_kes_stand_config(_stand_file(log)))
-    per: dict[str, dict] = {}
-    with contextlib.suppress(ConfigError, OSError, KeyError):
-        codec = kes_codec()
-        for name in names:
-            sig = codec.signal(name)
-            std, res = noise.get(name, (0.0, 0.0))
-            per[name] = {"quantum": 6.0 * std + res + sig.resolution_si,
-                         "frame_ticks": int(math.ceil((codec.cycle_time_s(sig.frame) or 0.0) / dt))}
-    notes = [f"wall clock: the KES stand model driven open loop by the log's own /commands from its first measured "
-             f"state, without sensor noise (allowed: 6 sigma of each sensor's), {int(period.sum() - n)} extra plant "
-             "ticks for late and skipped ticks; not replayed: stalls of the stand side, its I/O controller, "
-             "emulator fault switches"]
-    return rep, per, notes
+    return log_stand(log).part("replay_wall")(log, files, n, dt, plant_periods(log, n, dt))
 
 
 # ----------------------------------------------------------------------------- comparing
@@ -391,12 +305,13 @@ def replay(log_path: str, tolerance_file: str | None = None, out: str | None = N
                           if isinstance(exc, FileNotFoundError) else f"cannot read: {exc}") from None
     if "run" not in log.metadata:
         raise ConfigError(log_path, None, "metadata.run", "the log has no run record: which run to repeat is unknown")
-    kind = log_kind(log)
+    kind, label = log_kind(log)
     inputs, env = resolve_inputs(log, kind), environment(log)
     files = {i["key"]: i["path"] for i in inputs}
     changed = [i["key"] for i in inputs if i["changed"]] + [k for k, v in env.items() if v["changed"]]
     run = log.metadata["run"]
-    r: dict = {"log": str(log_path), "kind": kind, "clock": run.get("clock"), "dt_s": run.get("dt_s"),
+    r: dict = {"log": str(log_path), "kind": kind, "kind_label": label, "clock": run.get("clock"),
+               "dt_s": run.get("dt_s"),
                "cyclogram": run.get("cyclogram") or run.get("scenario"), "truncated": log.truncated,
                "inputs": inputs, "environment": env, "inputs_changed": changed, "replayed_log": None}
     tol = load_tolerance(tolerance_file, WALL_TOL if kind == "wall" else STEPPED_TOL)   # bad: exit 2 first
@@ -428,9 +343,7 @@ def replay(log_path: str, tolerance_file: str | None = None, out: str | None = N
 
 
 def format_report(r: dict) -> str:
-    what = {"simulate": "rig simulate", "run_fast": "rig run --fast", "bus": "bus scenario", "wall": "wall-clock run",
-            "kes": "KES stand, stepped"}
-    out = [f"replay of {r['log']} ({what[r['kind']]}, {r['clock']} clock, dt {r['dt_s']} s, {r['cyclogram']})"]
+    out = [f"replay of {r['log']} ({r['kind_label']}, {r['clock']} clock, dt {r['dt_s']} s, {r['cyclogram']})"]
     for i in r["inputs"]:
         state = ("missing (not needed)" if i["path"] is None else "sha256 unchanged" if not i["changed"] else
                  f"CHANGED (logged sha256 {i['logged_sha256'][:12]}, now {i['sha256'][:12]})")

@@ -22,6 +22,11 @@ STAND = StandKind(
         "run": "rig.a7v_run:run_a7v_command",
         "envelope": "stands.a7v_zm44_kes.envelope:a7v_envelope",
         "kpis": "stands.a7v_zm44_kes.kpis:a7v_kpis",
+        "report": "stands.a7v_zm44_kes.report:a7v_report",
+        "plot": "stands.a7v_zm44_kes.plot:plot_stand_run",
+        "replay_kind": "stands.a7v_zm44_kes.replay:a7v_replay_kind",
+        "replay_stepped": "stands.a7v_zm44_kes.replay:a7v_replay_stepped",
+        "replay_wall": "stands.a7v_zm44_kes.replay:a7v_replay_wall",
         "inertias": "stands.a7v_zm44_kes.kpis:compare_inertias",
     },
     default_kind=True,        # files before the `stand:` key; its stand file's `stand:` is free text

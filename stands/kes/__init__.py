@@ -21,6 +21,10 @@ STAND = StandKind(
         "run": "rig.kes_run:run_kes_command",
         "envelope": "stands.kes.envelope:kes_envelope",
         "kpis": "rig.kes_review:kes_kpis",
+        "report": "stands.kes.report:kes_report",
+        "replay_kind": "stands.kes.replay:kes_replay_kind",
+        "replay_stepped": "stands.kes.replay:kes_replay_stepped",
+        "replay_wall": "stands.kes.replay:kes_replay_wall",
     },
     legacy_run_kinds=("kes",),
 )

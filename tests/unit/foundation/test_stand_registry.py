@@ -12,7 +12,7 @@ from foundation.stand_registry import (ROOT, StandKind, stand_key_of_file, stand
 from rig.cli import main
 
 ROLES = ("load_config", "signals", "profile", "codec", "register_map", "fault_switches", "emulator", "simulate",
-         "run", "envelope")
+         "run", "envelope", "kpis", "report", "replay_kind", "replay_stepped", "replay_wall")
 
 
 def test_both_stands_are_registered_with_their_files():
