@@ -121,7 +121,7 @@ A7V_ZM44_KES_SIGNALS: tuple[SignalSpec, ...] = (
 FAST_MEASUREMENTS: tuple[str, ...] = tuple(s.name for s in A7V_ZM44_KES_SIGNALS[:10])
 
 
-#: The KES flywheel characterisation stand (config/stands/kes.yaml, models/kes_stand_model.py).
+#: The KES flywheel characterisation stand (config/stands/kes.yaml, stands/kes/model.py).
 #: Fast measurements and the status frame on CAN (config/can/kes.dbc), slow I/O on Modbus
 #: (config/modbus/kes.yaml).  Units SI; the wire carries rpm, degC, mm/s (DBC scaling).
 KES_STAND_SIGNALS: tuple[SignalSpec, ...] = (

@@ -15,11 +15,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Mapping
 
-from drivers.kes_stand_profile import KES_CAN_COMMANDS, KES_MODBUS_COMMANDS, KES_SAFE_COMMANDS
-from drivers.signals import A7V_ZM44_KES_SIGNALS, KES_STAND_SIGNALS, SignalSpec
-from drivers.stand import SAFE_COMMANDS
+from drivers.signals import SignalSpec
 
-__all__ = ["StandProfile", "A7V_PROFILE", "KES_PROFILE", "profile_for"]
+__all__ = ["StandProfile", "profile_for"]
 
 
 @dataclass(frozen=True)
@@ -47,25 +45,6 @@ class StandProfile:
     safe_commands: Mapping[str, float]
     safe_can_defaults: Mapping[str, float] = field(default_factory=dict)
     heartbeat_frame: str = "RIG_Heartbeat"
-
-
-#: the A7V/ZM44 + KES stand (the behaviour WireStand always had)
-A7V_PROFILE = StandProfile(
-    name="a7v_zm44_kes", signals=A7V_ZM44_KES_SIGNALS, command_frame="RIG_Command",
-    can_commands={"a7v/displacement_setpoint": SAFE_COMMANDS["a7v/displacement_setpoint"],
-                  "valve/relief_active": 0.0, "valve/relief_setpoint": 0.0},
-    modbus_commands=("em/enable", "em/speed_setpoint", "valve/px10_reverse", "valve/px06"),
-    safe_commands=SAFE_COMMANDS,
-    safe_can_defaults={"a7v/displacement_setpoint": SAFE_COMMANDS["a7v/displacement_setpoint"],
-                       "valve/relief_active": 0.0},
-)
-
-#: the KES flywheel characterisation stand
-KES_PROFILE = StandProfile(
-    name="kes", signals=KES_STAND_SIGNALS, command_frame="RIG_Command",
-    can_commands={n: 0.0 for n in KES_CAN_COMMANDS}, modbus_commands=KES_MODBUS_COMMANDS,
-    safe_commands=KES_SAFE_COMMANDS, safe_can_defaults={"drive/torque_setpoint": 0.0},
-)
 
 
 def profile_for(stand: str | None) -> StandProfile:

@@ -102,11 +102,11 @@ count: a value written for it is ignored.
 stand (signal table ``KES_STAND_SIGNALS``; ``RIG_Command`` carries
 ``drive/torque_setpoint`` and ``brake/torque_setpoint``; Modbus writes
 ``drive/enable`` and ``vacuum/pressure_setpoint``; safe state
-:data:`~drivers.kes_stand_profile.KES_SAFE_COMMANDS`: drive off, torque 0,
+:data:`~stands.kes.profile.KES_SAFE_COMMANDS`: drive off, torque 0,
 brake released, vacuum at its nominal pressure, and :meth:`hold_safe` sends a
 brake torque in ``RIG_Command`` during the safe stop), anything else the A7V
 stand described above.  The codec must be built for the same table
-(:func:`drivers.kes_stand_profile.kes_codec`).
+(:func:`stands.kes.profile.kes_codec`).
 
 Not done here: limits, persistence, graded reactions (rig's safety
 supervisor); CAN bus error states (python-can backends report them as
@@ -141,7 +141,7 @@ __all__ = ["WireStand", "CAN_COMMANDS", "MODBUS_COMMANDS", "PROCESS_IO_INTERFACE
 
 log = logging.getLogger(__name__)
 
-#: commands carried by RIG_Command (CAN, every tick) on the A7V stand (drivers.stand_profile.A7V_PROFILE)
+#: commands carried by RIG_Command (CAN, every tick) on the A7V stand (stands.a7v_zm44_kes.profile.A7V_PROFILE)
 CAN_COMMANDS = ("a7v/displacement_setpoint", "valve/relief_active", "valve/relief_setpoint")
 #: commands written over Modbus when they change on the A7V stand
 MODBUS_COMMANDS = ("em/enable", "em/speed_setpoint", "valve/px10_reverse", "valve/px06")
@@ -188,7 +188,7 @@ class WireStand(Stand):
 
     Args:
         cfg: Validated stand configuration (:func:`rig.simulate.load_stand`, or
-            :func:`models.kes_stand_params.load_kes_stand_config` for the KES stand); its
+            :func:`stands.kes.params.load_kes_stand_config` for the KES stand); its
             ``stand:`` key picks the profile (:func:`drivers.stand_profile.profile_for`).
         codec: The DBC codec (config/can/*.dbc).
         register_map: The Modbus register map; its transport gives host, port and timeouts.

@@ -31,6 +31,7 @@ the stand lacks says so, exit code 2):
 ``inertias``        ``(log) -> dict or None``: the inertias behind its energies (``rig compare``)
 ``report``          ``(log, summary, phases) -> rig.report.StandSections``: its sections of the HTML report
 ``plot``            ``(log, out) -> path``: ``rig plot`` of one of its logs (a PNG)
+``characterise``    ``(targets)``: adds its targets to ``rig characterise`` (argparse subparsers)
 ``replay_kind``     ``(run metadata) -> (kind, label)``: which stepped run wrote a log (``rig replay``)
 ``replay_stepped``  ``(kind, log, files, out, precision) -> notes``: that run again into ``out``
 ``replay_wall``     ``(log, files, n, dt, plant_ticks) -> (measurements, tolerances, notes)``: the model

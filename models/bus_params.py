@@ -132,7 +132,7 @@ class KESLossValues(_Strict):
 
 
 class KESLossesFile(_Strict):
-    """A KES loss parameter file, as written by ``rig.characterise_kes.write_kes_parameters``.
+    """A KES loss parameter file, as written by ``stands.kes.characterise.write_kes_parameters``.
 
     ``kes:`` is checked like the vehicle file; ``fit:`` is the free-form provenance of the
     fit (sources and their sha256, residuals, standard errors, the pressure law).

@@ -239,8 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--json", action="store_true", help="one JSON object on stdout")
     st.set_defaults(func=_cmd_stands)
 
-    from rig.characterise_kes import add_characterise_parser
-    add_characterise_parser(sub)
+    _add_characterise_parser(sub)
     from rig.compare import add_compare_parser
     from rig.replay import add_replay_parser
     from rig.fault_campaign import add_faults_parser
@@ -253,6 +252,18 @@ def build_parser() -> argparse.ArgumentParser:
     add_compare_parser(sub)
     add_replay_parser(sub)
     return p
+
+
+def _add_characterise_parser(sub) -> None:
+    """``rig characterise TARGET``: every registered stand with a ``characterise`` part adds its targets."""
+    from foundation.stand_registry import stand_kinds
+
+    p = sub.add_parser("characterise", help="fit a component's loss law to stand logs",
+                       description="Characterise a component from stand logs.")
+    targets = p.add_subparsers(dest="target", metavar="TARGET", required=True)
+    for kind in stand_kinds().values():
+        if kind.has("characterise"):
+            kind.part("characterise")(targets)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -41,7 +41,7 @@ A7V/ZM44 + KES stand (``stands/a7v_zm44_kes/kpis.py``; ``/measurements`` with ``
   :func:`rig.bus_hil_review.bus_hil_comparison`).
 
 On the KES stand (``/measurements`` with ``kes/speed`` and ``kes/shaft_torque``,
-:func:`rig.kes_review.kes_kpis`): ``kes/speed_max_rad_s``; the maxima of the bearing
+:func:`stands.kes.review.kes_kpis`): ``kes/speed_max_rad_s``; the maxima of the bearing
 temperatures (``_K``), the vibration (``_m_s``) and the housing pressure
 (``_Pa``); ``kes/energy_in_J`` and ``kes/energy_out_J`` (the measured shaft
 work into and out of the rotor), ``kes/round_trip_ratio`` = out / in, and

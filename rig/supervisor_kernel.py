@@ -14,7 +14,7 @@ as arrays, and
    its persistence (ticks, counted per level), and down one level when it has
    fallen below the current level's threshold times ``1 - hysteresis``
    (level 3 latches: only :meth:`rig.supervisor.Supervisor.reset` clears it).  This level machine is
-   :func:`step_levels`, shared with the KES stand's kernel (:mod:`rig.kes_supervisor_kernel`).
+   :func:`step_levels`, shared with the KES stand's kernel (:mod:`stands.kes.supervisor_kernel`).
 
 Rates are first-order filtered finite differences, ``r += (dx/dt - r) dt /
 (tau + dt)``; the displacement's is rectified first (``|dk/dt|``), so an
@@ -67,7 +67,7 @@ def _val(x, sig, k):
 
 @njit(cache=True, error_model="numpy")
 def step_levels(q, src, thr, hyst, persist, level, count):
-    """The level machine of every limit table (this one and :mod:`rig.kes_supervisor_kernel`'s).
+    """The level machine of every limit table (this one and :mod:`stands.kes.supervisor_kernel`'s).
 
     Row ``i`` watches ``q[src[i]]``: for each level ``n`` (0 warn, 1 derate, 2 safe stop) ``count[i, n]``
     counts the consecutive ticks at or above ``thr[i, n]`` (``inf``: unused); the row escalates to the

@@ -92,7 +92,7 @@ beyond what the catch-up and the grace time absorb.
 
 The stand-independent part (lifecycle, loop, catch-up, commands, watchdog,
 orphan handling, Modbus pushes) is :class:`sim_hw.emulator_core.EmulatorCore`,
-shared with the KES stand's emulator (sim_hw/kes_emulator.py); this module
+shared with the KES stand's emulator (stands/kes/emulator.py); this module
 holds what is the A7V/ZM44 + KES stand's.
 
 **One compiled call per iteration**: the model's ticks, the sensor faults, the

@@ -2,7 +2,7 @@
 
 :class:`EmulatorCore` is what every stand's emulator shares (the A7V stand's
 :class:`sim_hw.emulator.Emulator`, the KES stand's
-:class:`sim_hw.kes_emulator.KesEmulator`); the behaviour is described in
+:class:`stands.kes.emulator.KesEmulator`); the behaviour is described in
 sim_hw/emulator.py.  A subclass supplies the stand: its model
 (:meth:`_make_model`, :meth:`_advance`, :meth:`_set_model`, :meth:`_model_command`; or, for one
 compiled call per iteration, :meth:`_step`),

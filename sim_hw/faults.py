@@ -33,7 +33,7 @@ see the same numbers.
 Another stand's emulator subclasses :class:`FaultSwitches` with its own
 tables (class attributes ``SENSORS``, ``FLAGS``, ``VALUE_FAULTS``,
 ``FAULT_IDS``, ``FAULT_TARGETS``, ``FORCED``, ``SWITCHES``, ``EXAMPLES``; see
-sim_hw/kes_faults.py); the defaults are the A7V stand's, described above.
+stands/kes/faults.py); the defaults are the A7V stand's, described above.
 
 Besides its tables (what :meth:`FaultSwitches.filter` works on: the Python
 reference path of an emulator), the object keeps its state as arrays for a

@@ -6,7 +6,7 @@
 # A spin-down is a minute long, not down to rest: at 100 Pa the rotor loses
 # only ~0.18 rad/s^2 at 8000 rpm and would coast for hours; a minute gives a
 # speed change well above the speed sensor's noise, and the fit works on the
-# integral of the loss over windows (rig/kes_fit.py), not on derivatives.
+# integral of the loss over windows (stands/kes/fit.py), not on derivatives.
 cyclogram: kes_spin_down
 stand: kes
 description: >

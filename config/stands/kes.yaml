@@ -1,7 +1,7 @@
 # The KES stand: a flywheel characterisation stand for the bus-scale rotor of
 # seed 000 (Table 1).  A servo drive charges the rotor through a gear, a
 # mechanical brake discharges it, a vacuum pump with a bleed valve holds the
-# housing pressure.  Units are in the key names; models/kes_stand_params.py
+# housing pressure.  Units are in the key names; stands/kes/params.py
 # converts to SI.  "paper" = seed 000 Table 1; "chosen" = the paper says
 # nothing: the value is ours, with the reason beside it.
 # Gear ratio i = omega_in / omega_out as on the A7V stand: i_drive = omega_motor / omega_rotor.
@@ -105,6 +105,6 @@ numerics:
   # chosen: RK4 substeps per 1 ms tick.  The rotor, pressure and bearing
   # equations have time constants of 19 s and more; the actuator lags are
   # integrated exactly.  Substeps only sharpen the power-limit corner and the
-  # instant the rotor comes to rest.  See models/kes_stand.py.
+  # instant the rotor comes to rest.  See stands/kes/model_kernels.py.
   substeps_per_tick: 4
   loss_ramp_speed_rad_s: 1.0            # chosen: w_eps of models/kes_efficiency.py, keeps a stopped rotor at rest

@@ -13,7 +13,7 @@ STAND = StandKind(
     parts={
         "load_config": "rig.simulate:load_stand",
         "signals": "drivers.signals:A7V_ZM44_KES_SIGNALS",
-        "profile": "drivers.stand_profile:A7V_PROFILE",
+        "profile": "stands.a7v_zm44_kes.profile:A7V_PROFILE",
         "codec": "drivers.can_codec:CanCodec",
         "register_map": "drivers.modbus_map:load_register_map",
         "fault_switches": "sim_hw.faults:FaultSwitches",

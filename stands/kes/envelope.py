@@ -10,7 +10,7 @@ from rig.envelope import Envelope
 
 
 def kes_envelope(cfg) -> Envelope:
-    """The envelope of a :class:`models.kes_stand_params.KesStandConfig`."""
+    """The envelope of a :class:`stands.kes.params.KesStandConfig`."""
     m_d, m_b, va = cfg.drive.max_torque_Nm, cfg.brake.max_torque_Nm, cfg.vacuum
     ranges = {"drive/torque_setpoint": (-m_d, m_d, "drive.max_torque_Nm"),
               "brake/torque_setpoint": (0.0, m_b, "brake.max_torque_Nm"),

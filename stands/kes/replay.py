@@ -16,13 +16,13 @@ from rig.replay import logged_run_args
 
 
 def kes_replay_kind(run: dict) -> tuple[str, str]:
-    """Every stepped KES log is one kind: the stepped run of rig/kes_run.py."""
+    """Every stepped KES log is one kind: the stepped run of stands/kes/run.py."""
     return "kes", "KES stand, stepped"
 
 
 def kes_replay_stepped(kind: str, log: LogData, files: dict[str, str], out: Path, precision: str | None) -> list[str]:
     """Run the logged stepped KES run again into ``out``; notes on what may differ."""
-    from rig.kes_run import simulate_kes
+    from stands.kes.run import simulate_kes
     run, notes = log.metadata.get("run", {}), []
     args, _ok = logged_run_args(run.get("command", ""), {})
     if args.fault or args.faults:
@@ -37,8 +37,8 @@ def kes_replay_wall(log: LogData, files: dict, n: int, dt: float, period: np.nda
                     ) -> tuple[dict[str, ChannelData], dict[str, dict], list[str]]:
     """A KES stand's wall-clock log: the KES model driven open loop by the log's own /commands, advanced by
     the plant ticks of :func:`rig.replay.plant_periods`, from the log's first measured state."""
-    from models.kes_stand_model import COL, COMMANDS, KesStandModel
-    from rig.kes_review import COMPARED, _cfg, _first
+    from stands.kes.model import COL, COMMANDS, KesStandModel
+    from stands.kes.review import COMPARED, _cfg, _first
 
     meas, cmds = log.channels["/measurements"], log.channels["/commands"]
     cfg = _cfg(log)
@@ -63,9 +63,9 @@ def kes_replay_wall(log: LogData, files: dict, n: int, dt: float, period: np.nda
                                         meas.as_stored(values), meas.precision)}
     # per signal: 6 sigma of the sensor's noise plus a bit of the DBC and of the sensor (the model has neither),
     # and the signal's frame period as lag
-    from drivers.kes_stand_profile import kes_codec
-    from models.kes_stand_params import load_kes_stand_config, sensor_noise
-    from rig.kes_review import _stand_file
+    from stands.kes.profile import kes_codec
+    from stands.kes.params import load_kes_stand_config, sensor_noise
+    from stands.kes.review import _stand_file
 
     noise = sensor_noise(load_kes_stand_config(_stand_file(log)))
     per: dict[str, dict] = {}

@@ -17,7 +17,7 @@ RPM = 30.0 / math.pi                 # rpm per rad/s
 
 def kes_report(log: LogData, summary: dict, phases) -> StandSections:
     """Sections 3 to 6 of a KES stand run's report."""
-    from rig.kes_review import kes_energy, kes_traces
+    from stands.kes.review import kes_energy, kes_traces
 
     sections = StandSections(img(kes_traces(log, phases), "signals per phase"))
     sections.model = _kes_theory(log, phases, sections.theory)
@@ -30,7 +30,7 @@ def kes_report(log: LogData, summary: dict, phases) -> StandSections:
 
 def _kes_theory(log: LogData, phases, parts: list[str]):
     """The KES model re-run beside the measurement (section 4 of a KES run's report); the theory or None."""
-    from rig.kes_review import kes_deviations, kes_theory_overlay, rerun_kes_model
+    from stands.kes.review import kes_deviations, kes_theory_overlay, rerun_kes_model
 
     try:
         theory = rerun_kes_model(log)
@@ -51,7 +51,7 @@ def _kes_theory(log: LogData, phases, parts: list[str]):
 
 
 def _kes_kpi_table(log: LogData, phases) -> list[str]:
-    from rig.kes_review import kes_phase_kpis
+    from stands.kes.review import kes_phase_kpis
 
     rows = kes_phase_kpis(log, phases)
     if not rows:

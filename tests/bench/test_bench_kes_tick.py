@@ -1,8 +1,8 @@
 """Benchmark of the KES stand's tick (``make bench``; not part of ``make test``).
 
 Per 1 ms tick, the compiled path (one numba call: model, sensor noise and
-quantisation, fault switches, the frames' values; sim_hw/kes_tick.py)
-against the Python reference it replaced (sim_hw/kes_reference.py),
+quantisation, fault switches, the frames' values; stands/kes/tick.py)
+against the Python reference it replaced (stands/kes/reference.py),
 measured in the same run, the same seeds and commands:
 
 * the KES emulator's iteration (``_step``: one model tick, the measurement,
@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers.kes_stand_profile import kes_codec, load_kes_register_map
-from models.kes_stand_params import load_kes_stand_config
-from sim_hw.kes_emulator import KesEmulator
-from sim_hw.kes_faults import KesFaultSwitches
-from sim_hw.kes_reference import KesEmulatorReference, KesSteppedStandReference, start_offline
-from sim_hw.kes_stepped_stand import KesSteppedStand
+from stands.kes.profile import kes_codec, load_kes_register_map
+from stands.kes.params import load_kes_stand_config
+from stands.kes.emulator import KesEmulator
+from stands.kes.faults import KesFaultSwitches
+from stands.kes.reference import KesEmulatorReference, KesSteppedStandReference, start_offline
+from stands.kes.stepped_stand import KesSteppedStand
 
 ROOT = Path(__file__).resolve().parents[2]
 STAND = ROOT / "config" / "stands" / "kes.yaml"

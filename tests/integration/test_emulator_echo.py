@@ -18,7 +18,7 @@ import can
 import pytest
 
 from drivers.can_codec import CanCodec
-from drivers.kes_stand_profile import kes_codec
+from stands.kes.profile import kes_codec
 from drivers.modbus_map import load_register_map
 from rig.simulate import load_stand
 from sim_hw.emulator import Emulator

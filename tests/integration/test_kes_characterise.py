@@ -2,7 +2,7 @@
 
 The two shipped cyclograms (free spin-downs at 100, 500 and 2000 Pa from 8000,
 5000 and 2000 rpm; charge and discharge at constant torque steps) run with
-``rig run --fast`` on :class:`sim_hw.kes_stepped_stand.KesSteppedStand`: the KES
+``rig run --fast`` on :class:`stands.kes.stepped_stand.KesSteppedStand`: the KES
 emulator's plant, sensor noise, quantisation and own supervision on the
 stepped clock (about a minute of wall time for the 19 simulated minutes).
 The stand's rotor is not the bus's default one (:data:`ROTOR`, a copy of

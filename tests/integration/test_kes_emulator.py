@@ -28,10 +28,10 @@ import can
 import numpy as np
 import pytest
 
-from drivers.kes_stand_profile import kes_codec, load_kes_register_map
+from stands.kes.profile import kes_codec, load_kes_register_map
 from drivers.wire_stand import WireStand
-from models.kes_stand_params import load_kes_stand_config
-from sim_hw.kes_faults import KES_FAULT_IDS
+from stands.kes.params import load_kes_stand_config
+from stands.kes.faults import KES_FAULT_IDS
 from sim_hw.launcher import EmulatorProcess
 
 ROOT = Path(__file__).resolve().parents[2]

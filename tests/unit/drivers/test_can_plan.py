@@ -32,8 +32,9 @@ import pytest
 
 from drivers import can_plan as cp
 from drivers.can_codec import CanCodec, DecodeError
-from drivers.kes_stand_profile import KES_CAN_SIGNALS
-from drivers.stand_profile import A7V_PROFILE, KES_PROFILE
+from stands.kes.profile import KES_CAN_SIGNALS
+from stands.a7v_zm44_kes.profile import A7V_PROFILE
+from stands.kes.profile import KES_PROFILE
 from drivers.wire_io import INTAKE_COUNTERS, FrameIntake
 from sim_hw.emulator_can import CanSide
 

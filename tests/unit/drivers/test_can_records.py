@@ -19,8 +19,9 @@ from drivers.can_codec import CanCodec
 from drivers.can_plan import CanPlan
 from drivers.can_records import RECORD_SIZE, RecordIntake, intake_records, pack_records
 from drivers.can_unix import FRAME
-from drivers.kes_stand_profile import KES_CAN_SIGNALS
-from drivers.stand_profile import A7V_PROFILE, KES_PROFILE
+from stands.kes.profile import KES_CAN_SIGNALS
+from stands.a7v_zm44_kes.profile import A7V_PROFILE
+from stands.kes.profile import KES_PROFILE
 from drivers.wire_io import INTAKE_COUNTERS, FrameIntake
 
 ROOT = Path(__file__).resolve().parents[3]

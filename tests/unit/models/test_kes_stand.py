@@ -1,4 +1,4 @@
-"""Physics of the KES stand model (models/kes_stand.py, models/kes_stand_model.py).
+"""Physics of the KES stand model (stands/kes/model_kernels.py, stands/kes/model.py).
 
 Expected values are closed forms derived by hand, not numbers from the code:
 
@@ -28,10 +28,10 @@ import numpy as np
 import pytest
 import yaml
 
-from models import kes_stand as kern
+from stands.kes import model_kernels as kern
 from models.kes_efficiency import kes_loss_torque
-from models.kes_stand_model import COL, COLUMNS, COMMANDS, FAULTS, GROUPS, INPUTS, KesStandModel
-from models.kes_stand_params import KesStandConfig, load_kes_stand_config, to_vector
+from stands.kes.model import COL, COLUMNS, COMMANDS, FAULTS, GROUPS, INPUTS, KesStandModel
+from stands.kes.params import KesStandConfig, load_kes_stand_config, to_vector
 from foundation.config_loader import load_yaml
 from foundation.errors import ConfigError
 
@@ -68,7 +68,7 @@ def _balance_error(rows):
 def test_shipped_config_values_and_si_vector():
     cfg = load_kes_stand_config(KES_YAML)
     p = to_vector(cfg)
-    from models import kes_stand_params as kp
+    from stands.kes import params as kp
     assert cfg.stand == "kes"
     assert p[kp.P_J] == 10.11
     assert p[kp.P_W_MAX] == pytest.approx(8000 * math.pi / 30, rel=1e-15)

@@ -1,4 +1,4 @@
-"""rig characterise kes: the KES loss fit (rig/kes_fit.py, rig/characterise_kes.py) and the
+"""rig characterise kes: the KES loss fit (stands/kes/fit.py, stands/kes/characterise.py) and the
 bus model's ``kes.losses_file`` (models/bus_params.py).
 
 The data are generated here, independently of the code under test, from the closed-form
@@ -25,10 +25,10 @@ import numpy as np
 import pytest
 
 from models.bus_params import load_bus_config, to_vector, P_KES_A, P_KES_B, P_KES_C, P_J_KES
-from rig.characterise_kes import write_kes_parameters
+from stands.kes.characterise import write_kes_parameters
 from rig.cli import characterise_main as main
 from foundation.errors import ConfigError
-from rig.kes_fit import KesFitError, Segment, fit_kes_losses
+from stands.kes.fit import KesFitError, Segment, fit_kes_losses
 
 ROOT = Path(__file__).resolve().parents[3]
 BUS_YAML = ROOT / "config" / "vehicles" / "city_bus.yaml"

@@ -1,4 +1,4 @@
-"""The KES stand's supervisor (rig/kes_supervisor.py) and safe stop (rig/kes_safe_stop.py).
+"""The KES stand's supervisor (stands/kes/supervisor.py) and safe stop (stands/kes/safe_stop.py).
 
 Thresholds by hand from config/stands/kes.yaml: J = 10.11 kg m^2, trip 8400 rpm (879.65 rad/s),
 E_trip = 1/2 J w_trip^2 = 3.911 MJ, loss law valid to 5 kPa, bearings alarm 80 degC / trip 100 degC,
@@ -15,12 +15,12 @@ import pytest
 
 from drivers.signals import SignalSpec, SignalTable
 from drivers.stand import Measurements
-from models.kes_stand_model import COL, KesStandModel
-from models.kes_stand_params import load_kes_stand_config
+from stands.kes.model import COL, KesStandModel
+from stands.kes.params import load_kes_stand_config
 from rig import supervisor as a7v_supervisor
-from rig.kes_safe_stop import (BRAKE_FAIL_MIN_NM, BRAKE_FAIL_PERSIST_S, KesSafeStopPolicy, KesSafeStopState,
+from stands.kes.safe_stop import (BRAKE_FAIL_MIN_NM, BRAKE_FAIL_PERSIST_S, KesSafeStopPolicy, KesSafeStopState,
                                kes_safe_speed_rad_s, kes_safe_stop_commands)
-from rig.kes_supervisor import LEVELS, KesSupervisor, limit_table
+from stands.kes.supervisor import LEVELS, KesSupervisor, limit_table
 from rig.safe_stop import Trip
 
 STAND = Path(__file__).resolve().parents[3] / "config" / "stands" / "kes.yaml"

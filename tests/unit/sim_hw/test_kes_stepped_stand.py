@@ -1,4 +1,4 @@
-"""The KES stand on the stepped clock (sim_hw/kes_stepped_stand.py): noise, faults, own supervision.
+"""The KES stand on the stepped clock (stands/kes/stepped_stand.py): noise, faults, own supervision.
 
 Expected numbers come from config/stands/kes.yaml by hand: J = 10.11 kg·m²,
 sensor noise 0.5 rpm / 1 Pa / 0.05 K, bearing C = 6000 J/K, vacuum-loss vent
@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from models.kes_stand_params import load_kes_stand_config
+from stands.kes.params import load_kes_stand_config
 from foundation.errors import DriverError
-from sim_hw.kes_stepped_stand import KesSteppedStand
+from stands.kes.stepped_stand import KesSteppedStand
 
 ROOT = Path(__file__).resolve().parents[3]
 RPM = math.pi / 30.0

@@ -1,4 +1,4 @@
-"""The compiled KES tick (sim_hw/kes_tick.py) against its Python reference (sim_hw/kes_reference.py), bit for bit.
+"""The compiled KES tick (stands/kes/tick.py) against its Python reference (stands/kes/reference.py), bit for bit.
 
 The stepped stand: a compiled and a reference :class:`KesSteppedStand` with
 the same seed get the same commands and the same fault switches at the same
@@ -12,7 +12,7 @@ containment_open, heartbeat lost), the physics faults, killed, and an
 operator reset.
 
 The emulator: a compiled and a reference :class:`KesEmulator`, started
-offline (:func:`sim_hw.kes_reference.start_offline`: no bus, no Modbus
+offline (:func:`stands.kes.reference.start_offline`: no bus, no Modbus
 server, no wall clock), get the same commands, fault switches, heartbeats
 and iteration times (one tick per iteration, some with none, some
 catching up several); after every iteration the datagrams they sent (record
@@ -27,12 +27,12 @@ from pathlib import Path
 import pytest
 
 from drivers.can_records import RECORD_SIZE
-from drivers.kes_stand_profile import kes_codec, load_kes_register_map
-from models.kes_stand_params import load_kes_stand_config
-from sim_hw.kes_emulator import KesEmulator
-from sim_hw.kes_faults import KesFaultSwitches
-from sim_hw.kes_reference import KesEmulatorReference, KesSteppedStandReference, start_offline
-from sim_hw.kes_stepped_stand import KesSteppedStand
+from stands.kes.profile import kes_codec, load_kes_register_map
+from stands.kes.params import load_kes_stand_config
+from stands.kes.emulator import KesEmulator
+from stands.kes.faults import KesFaultSwitches
+from stands.kes.reference import KesEmulatorReference, KesSteppedStandReference, start_offline
+from stands.kes.stepped_stand import KesSteppedStand
 
 ROOT = Path(__file__).resolve().parents[3]
 RPM = math.pi / 30.0

@@ -25,12 +25,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from drivers.signals import KES_STAND_SIGNALS
+from drivers.stand_profile import StandProfile
 
 __all__ = ["KES_SAFE_COMMANDS", "KES_CAN_SIGNALS", "KES_CAN_COMMANDS", "KES_MODBUS_COMMANDS",
            "KES_MODBUS_SIGNALS", "KES_DBC", "KES_REGISTER_MAP", "KES_NOMINAL_PRESSURE_PA", "kes_codec",
-           "load_kes_register_map"]
+           "load_kes_register_map", "KES_PROFILE"]
 
-_CONFIG = Path(__file__).resolve().parent.parent / "config"
+_CONFIG = Path(__file__).resolve().parents[2] / "config"
 #: default contract files of the KES stand
 KES_DBC = _CONFIG / "can" / "kes.dbc"
 KES_REGISTER_MAP = _CONFIG / "modbus" / "kes.yaml"
@@ -98,3 +99,11 @@ def load_kes_register_map(path: str | Path | None = None):
     from drivers.modbus_map import load_register_map
 
     return load_register_map(KES_REGISTER_MAP if path is None else path, required=KES_MODBUS_SIGNALS)
+
+
+#: the KES flywheel characterisation stand
+KES_PROFILE = StandProfile(
+    name="kes", signals=KES_STAND_SIGNALS, command_frame="RIG_Command",
+    can_commands={n: 0.0 for n in KES_CAN_COMMANDS}, modbus_commands=KES_MODBUS_COMMANDS,
+    safe_commands=KES_SAFE_COMMANDS, safe_can_defaults={"drive/torque_setpoint": 0.0},
+)

@@ -11,7 +11,7 @@ its name (``_rpm``, ``_Nm``, ``_Pa``, ``_mm_s`` ...), every field has a
 physical range, unknown keys are refused and cross-field rules
 (:meth:`KesStandConfig._consistent`) are reported at the field they name.
 :func:`to_vector` converts a validated config into the flat SI float64
-parameter vector of the kernels in ``models/kes_stand.py``; its indices are
+parameter vector of the kernels in ``stands/kes/model_kernels.py``; its indices are
 the ``P_*`` constants of this module.
 
 Loss law (N·m, opposing rotation, w >= 0 rad/s, p housing pressure [Pa])::

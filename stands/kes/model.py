@@ -4,7 +4,7 @@
 the state (rotor speed, lagged drive and brake torques, housing pressure,
 bearing temperatures), the input vector (commands, the containment input and
 the fault inputs) and the energy accumulators, and advances them with the
-compiled kernels of ``models/kes_stand.py``.  It knows nothing about
+compiled kernels of ``stands/kes/model_kernels.py``.  It knows nothing about
 cyclograms, the wire or the supervisor: the caller sets inputs by name (SI)
 and gets log rows back (columns :data:`COLUMNS`, topics :data:`GROUPS`).
 
@@ -13,7 +13,7 @@ Energy account (columns on ``/model/energy``, J since :meth:`KesStandModel.reset
     energy/kinetic_J(t) - energy/kinetic_J(0)
         = energy/drive_J - energy/brake_J - energy/bearing_J - energy/windage_J
 
-closes to rounding (see the integrator notes in ``models/kes_stand.py``).
+closes to rounding (see the integrator notes in ``stands/kes/model_kernels.py``).
 """
 from __future__ import annotations
 
@@ -21,8 +21,8 @@ from typing import Mapping
 
 import numpy as np
 
-from models import kes_stand as kern
-from models.kes_stand_params import KesStandConfig, sensor_noise, supervisor_limits, to_vector
+from stands.kes import model_kernels as kern
+from stands.kes.params import KesStandConfig, sensor_noise, supervisor_limits, to_vector
 
 #: log row columns (name, unit, topic), the time column first
 COLUMNS = kern.COLUMNS
@@ -58,14 +58,14 @@ class KesStandModel:
     """The KES stand advanced on a fixed tick.
 
     Args:
-        cfg: Validated stand configuration (:func:`models.kes_stand_params.load_kes_stand_config`).
+        cfg: Validated stand configuration (:func:`stands.kes.params.load_kes_stand_config`).
         dt: Control tick [s].
 
     Attributes:
-        params: SI parameter vector (``models.kes_stand_params.P_*``).
+        params: SI parameter vector (``stands.kes.params.P_*``).
         y: State vector (:data:`STATE_NAMES`).
         u: Input vector (:data:`INPUTS`).
-        acc: Energy accumulators and the stop counter (``models.kes_stand.A_*``).
+        acc: Energy accumulators and the stop counter (``stands.kes.model_kernels.A_*``).
         tick_index: Ticks since :meth:`reset`.
     """
 
@@ -144,12 +144,12 @@ class KesStandModel:
 
     @property
     def limits(self) -> dict[str, float]:
-        """Supervisor alarm/trip levels in SI (:func:`models.kes_stand_params.supervisor_limits`)."""
+        """Supervisor alarm/trip levels in SI (:func:`stands.kes.params.supervisor_limits`)."""
         return supervisor_limits(self.cfg)
 
     @property
     def sensor_noise(self) -> dict[str, tuple[float, float]]:
-        """Noise std and resolution per measurement, SI (:func:`models.kes_stand_params.sensor_noise`)."""
+        """Noise std and resolution per measurement, SI (:func:`stands.kes.params.sensor_noise`)."""
         return sensor_noise(self.cfg)
 
     # ---- time --------------------------------------------------------------

@@ -6,14 +6,14 @@ interface (:meth:`KesSupervisor.check`, :meth:`~KesSupervisor.apply_caps`,
 :meth:`~KesSupervisor.reset`; attributes ``top``, ``level``, ``rows``, ``q``;
 :class:`rig.supervisor.Transition` and :class:`rig.safe_stop.Trip`), so the
 run loop can use either.  Every tick the whole table is evaluated in one
-compiled call (:mod:`rig.kes_supervisor_kernel`, whose level machine is the
+compiled call (:mod:`stands.kes.supervisor_kernel`, whose level machine is the
 A7V's :func:`rig.supervisor_kernel.step_levels`):
 
 * **warn** — an event in the log, nothing else;
 * **derate** — the commands that feed the violation are capped while the
   level holds, an event on entry and on exit;
 * **safe stop** — the run ends through the KES stand's safe stop
-  (:mod:`rig.kes_safe_stop`: drive disabled, the brake within its rated power
+  (:mod:`stands.kes.safe_stop`: drive disabled, the brake within its rated power
   and energy, else the rotor coasts in vacuum); latched.
 
 A level is entered when its threshold has been reached for longer than its
@@ -83,8 +83,8 @@ import numpy as np
 from numba import njit
 
 from drivers.stand import Measurements
-from models.kes_stand_params import RPM, KesStandConfig, supervisor_limits
-from rig import kes_supervisor_kernel as K
+from stands.kes.params import RPM, KesStandConfig, supervisor_limits
+from stands.kes import supervisor_kernel as K
 from rig.run_compiled import run_ticks_body
 from rig.supervisor import LEVELS, LimitSupervisor, Transition
 
@@ -109,7 +109,7 @@ BASE_SIGNALS = ("kes/speed", "kes/housing_pressure", "kes/bearing_temp_de", "kes
 
 @dataclass(frozen=True)
 class KesRow:
-    """One limit: ``quantity`` of :data:`rig.kes_supervisor_kernel.QUANTITIES` against, per level
+    """One limit: ``quantity`` of :data:`stands.kes.supervisor_kernel.QUANTITIES` against, per level
     (warn, derate, stop), ``(limit, factor)`` — a key of the resolved limits times a factor — or None
     (level unused).  A7V rows have one limit for all levels; here the bearing rows use two (alarm, trip)."""
 

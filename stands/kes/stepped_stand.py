@@ -2,19 +2,19 @@
 
 :class:`KesSteppedStand` is a :class:`drivers.stand.Stand` for ``rig run --fast``
 with KES cyclograms and for the characterisation round trip.  It is what
-:class:`sim_hw.kes_emulator.KesEmulator` runs, minus the wire and the wall
+:class:`stands.kes.emulator.KesEmulator` runs, minus the wire and the wall
 clock:
 
-* the plant: :class:`models.kes_stand_model.KesStandModel`, advanced by
+* the plant: :class:`stands.kes.model.KesStandModel`, advanced by
   ``period`` in one compiled ``advance`` per :meth:`read`;
-* the measurement path of :mod:`sim_hw.kes_io` (the emulator's: seeded
+* the measurement path of :mod:`stands.kes.emulator_io` (the emulator's: seeded
   sensor noise, resolution, sensor faults, DBC saturation), once per read,
   then rounded to the DBC's bit as the CAN encoding would; the slow signals
   (``drive/current``, ``vacuum/pump_on``, ``io/estop``,
   ``kes/containment_closed`` ...) and ``STAND_Status`` every read too;
   the model's ticks and all of this are one compiled call per read
-  (:func:`sim_hw.kes_tick.stepped_tick`; the Python definition, bit for bit
-  the same, is :class:`sim_hw.kes_reference.KesSteppedStandReference`);
+  (:func:`stands.kes.tick.stepped_tick`; the Python definition, bit for bit
+  the same, is :class:`stands.kes.reference.KesSteppedStandReference`);
 * the own supervision of the emulator (e-stop, containment open, reported
   overspeed, heartbeat lost after the DBC's timeout -> drive off, torque 0,
   the rotor coasts, latched; drive commands refused while latched; the brake
@@ -22,7 +22,7 @@ clock:
   The heartbeat is the writes of an active stand; after the safe state it
   stops, so the watchdog trips 50 ms later as on the wire.
   :meth:`operator_reset` clears the latch;
-* the fault switches of :class:`sim_hw.kes_faults.KesFaultSwitches`, scheduled
+* the fault switches of :class:`stands.kes.faults.KesFaultSwitches`, scheduled
   with :meth:`inject` at a run time, plus ``heartbeat_loss`` (the heartbeat no
   longer reaches the stand) and ``killed`` (nothing is refreshed, commands
   are not taken).
@@ -41,15 +41,16 @@ from typing import Mapping
 import numpy as np
 
 from drivers.can_codec import CanCodec
-from drivers.kes_stand_profile import KES_SAFE_COMMANDS, kes_codec
+from stands.kes.profile import KES_SAFE_COMMANDS, kes_codec
 from drivers.signals import KES_STAND_SIGNALS, SignalTable
 from drivers.stand import Measurements, Stand
-from models.kes_stand_model import COL, COLUMNS, KesStandModel
-from models.kes_stand_params import KesStandConfig
+from stands.kes.model import COL, COLUMNS, KesStandModel
+from stands.kes.params import KesStandConfig
 from foundation.errors import DriverError
-from sim_hw import kes_io, kes_tick
+from stands.kes import emulator_io as kes_io
+from stands.kes import tick as kes_tick
 from sim_hw.emulator_core import heartbeat_timeout_s
-from sim_hw.kes_faults import KES_SENSORS, KesFaultSwitches
+from stands.kes.faults import KES_SENSORS, KesFaultSwitches
 from sim_hw.stepped_stand import FaultSchedule
 
 __all__ = ["KesSteppedStand", "EXTRA_FAULTS"]
@@ -172,7 +173,7 @@ class KesSteppedStand(FaultSchedule, Stand):
         return Measurements(self._table, self._ages)
 
     def _bind(self) -> None:
-        """The arrays of every :func:`~sim_hw.kes_tick.stepped_tick` call (again when one is replaced)."""
+        """The arrays of every :func:`~stands.kes.tick.stepped_tick` call (again when one is replaced)."""
         m, f, k = self.model, self.faults, self._k
         self._args = (m.dt, m.substeps, m.y, m.u, m.params, m.acc, self._buf, self.last_row,
                       k.sens, k.sint, k.noise, k.mst, k.v, f.sensor_state, f.switches, f.history, f.history_pos,
@@ -180,7 +181,7 @@ class KesSteppedStand(FaultSchedule, Stand):
                       self._true_cols, self._true_max)
 
     def _tick(self, t: float, n: int, period: float, track: bool, killed: bool) -> None:
-        """``n`` model ticks, then the report at ``t`` unless ``killed``: one compiled call (sim_hw/kes_tick.py)."""
+        """``n`` model ticks, then the report at ``t`` unless ``killed``: one compiled call (stands/kes/tick.py)."""
         m, f = self.model, self.faults
         if 0.0 < f.can_drop < 1.0 and not killed:
             u01 = self._u01

@@ -4,7 +4,7 @@ The stand's logs (``rig.mcap_log.read_log``) have the columns ``kes/speed`` [rad
 ``kes/shaft_torque`` [N·m, + accelerates the rotor], ``brake/torque`` [N·m] and
 ``kes/housing_pressure`` [Pa], and the commands ``drive/torque_setpoint``,
 ``brake/torque_setpoint``, ``vacuum/pressure_setpoint``.  A log is cut into segments at
-every command change and every phase (``step_start`` event); :func:`rig.kes_fit.fit_kes_losses`
+every command change and every phase (``step_start`` event); :func:`stands.kes.fit.fit_kes_losses`
 fits, in integral form::
 
     J dw/dt = M_shaft - M_brake - (a + b w + (c_vac + c_gas p / p_ref) w^2)
@@ -33,10 +33,10 @@ from typing import Any, Sequence
 import numpy as np
 
 from foundation.errors import CheckFailed, ConfigError
-from rig.kes_fit import COEFFICIENTS, KesFit, KesFitError, Segment, fit_kes_losses
+from stands.kes.fit import COEFFICIENTS, KesFit, KesFitError, Segment, fit_kes_losses
 
 __all__ = ["MEASUREMENTS", "COMMANDS", "segments_from_log", "load_segments", "fit_kes_losses", "KesFit",
-           "KesFitError", "Segment", "write_kes_parameters", "add_characterise_parser",
+           "KesFitError", "Segment", "write_kes_parameters", "add_characterise_target",
            "run_characterise_command", "DEFAULT_MAX_RESIDUAL_SHARE"]
 
 RPM = math.pi / 30.0
@@ -386,12 +386,10 @@ def _add_kes_arguments(p: argparse.ArgumentParser) -> None:
     p.set_defaults(func=run_characterise_command)
 
 
-def add_characterise_parser(sub) -> argparse.ArgumentParser:
-    """Add ``characterise`` (with its target ``kes``) to the subparsers of ``rig``."""
-    p = sub.add_parser("characterise", help="fit a component's loss law to stand logs",
-                       description="Characterise a component from stand logs.")
-    targets = p.add_subparsers(dest="target", metavar="TARGET", required=True)
-    _add_kes_arguments(targets.add_parser("kes", help="KES (flywheel) losses and inertia", description=_DESCRIPTION))
+def add_characterise_target(targets) -> argparse.ArgumentParser:
+    """Add the target ``kes`` to ``rig characterise`` (the KES stand's ``characterise`` part)."""
+    p = targets.add_parser("kes", help="KES (flywheel) losses and inertia", description=_DESCRIPTION)
+    _add_kes_arguments(p)
     return p
 
 

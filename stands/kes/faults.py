@@ -15,7 +15,7 @@ fault value of the emulators::
     modbus_silence, modbus_exception=4   as on the A7V stand (sim_hw/faults.py)
 
 The four KES faults act on the *physics* (model inputs ``fault/*`` of
-``models/kes_stand_model.py``): the pressure really rises, the bearing really
+``stands/kes/model.py``): the pressure really rises, the bearing really
 heats, so every sensor of it shows the effect.  The sensor faults act on the
 reported values only, as on the A7V stand.  ``overpressure`` does not exist
 here (the housing pressure is no trip of the stand).
@@ -27,14 +27,14 @@ brake_failure, 255 clear all (also the operator reset); FaultTarget 1
 kes/speed ... 10 brake/power; FaultValue SI.
 
 The switches keep their state as arrays for the compiled tick
-(:mod:`sim_hw.kes_tick`) as every :class:`sim_hw.faults.FaultSwitches` does
+(:mod:`stands.kes.tick`) as every :class:`sim_hw.faults.FaultSwitches` does
 (its module docstring): :attr:`~sim_hw.faults.FaultSwitches.sensor_state`
 (a column per sensor of :data:`KES_SENSORS`), ``switches`` (:data:`SW_NAMES`)
 and the latency rings.
 """
 from __future__ import annotations
 
-from sim_hw.faults import (  # noqa: F401  (the array layout, re-exported for sim_hw/kes_tick.py)
+from sim_hw.faults import (  # noqa: F401  (the array layout, re-exported for stands/kes/tick.py)
     FORCED_OVERSPEED_FACTOR, FS_BIAS, FS_BIAS_ON, FS_DELAY, FS_FREEZE_ON, FS_FROZEN, FS_FROZEN_SET,
     FS_LATENCY_ON, FS_ROWS, HISTORY_START, FaultSwitches)
 
@@ -51,7 +51,7 @@ KES_SENSORS = tuple(KES_FAULT_TARGETS.values())
 KES_FAULT_IDS = {1: "can_drop", 2: "freeze", 3: "bias", 4: "latency", 5: "modbus_silence", 6: "modbus_exception",
                  8: "overspeed", 9: "estop", 10: "containment_open", 11: "vacuum_loss", 12: "bearing_overheat",
                  13: "vibration_rise", 14: "brake_failure", 255: "clear_all"}
-#: fault switch -> the model input it drives (models/kes_stand_model.py FAULTS)
+#: fault switch -> the model input it drives (stands/kes/model.py FAULTS)
 KES_MODEL_FAULTS = {"vacuum_loss": "fault/vacuum_loss", "bearing_overheat": "fault/bearing_heat_de",
                     "vibration_rise": "fault/vibration_extra", "brake_failure": "fault/brake_failure"}
 

@@ -1,8 +1,8 @@
 """Physics of the KES stand (flywheel characterisation stand) as numba kernels.
 
 Pure functions of ``(state, inputs, params, dt)``; the Python wrapper in
-``models/kes_stand_model.py`` owns names, units and buffers.  Everything is SI;
-parameters are the vector of ``models/kes_stand_params.py`` (``P_*``).
+``stands/kes/model.py`` owns names, units and buffers.  Everything is SI;
+parameters are the vector of ``stands/kes/params.py`` (``P_*``).
 
 States ``y`` (6)::
 
@@ -68,7 +68,7 @@ import math
 import numpy as np
 from numba import njit
 
-from models.kes_stand_params import (  # noqa: F401  (the P_* names are generated)
+from stands.kes.params import (  # noqa: F401  (the P_* names are generated)
     P_A, P_B, P_C_GAS, P_C_VAC, P_C_DE, P_C_NDE, P_EB_STOP, P_ETA_GEAR, P_I_DRIVE, P_J, P_K_UNB,
     P_LEAK, P_MB_MAX, P_MD_MAX, P_PB_RATED, P_PD_MAX, P_P_ATM, P_P_INIT, P_P_REF, P_P_ULT,
     P_P_VALID, P_R_DE, P_R_NDE, P_SHARE_DE, P_TAU_B, P_TAU_D, P_TAU_FAULT, P_TAU_PUMP,

@@ -44,7 +44,7 @@ import math
 from dataclasses import dataclass
 
 from drivers.stand import Measurements
-from models.kes_stand_params import RPM, KesStandConfig
+from stands.kes.params import RPM, KesStandConfig
 from rig.safe_stop import SAFE_SPEED_RPM
 
 __all__ = ["KesSafeStopState", "KesSafeStopPolicy", "kes_safe_stop_commands", "kes_safe_speed_rad_s",

@@ -10,24 +10,24 @@ in a process of its own (``rig emulate --stand-config config/stands/kes.yaml``):
 
 It is :class:`sim_hw.emulator_core.EmulatorCore` — the loop, catch-up,
 watchdog, orphan handling, CAN and Modbus sides of the A7V stand's emulator
-(sim_hw/emulator.py describes them) — around :class:`models.kes_stand_model.KesStandModel`:
+(sim_hw/emulator.py describes them) — around :class:`stands.kes.model.KesStandModel`:
 
 * **Physics against wall time**: whole 1 ms ticks of the model as the wall
   clock moves (a catch-up capped at 5 s).
 * **CAN out**: the STAND frames at their cycle times (speeds, torques,
   powers 1 ms; housing 10 ms; temperatures and status 100 ms), values from
-  the measurement path of :mod:`sim_hw.kes_io` (seeded sensor noise,
+  the measurement path of :mod:`stands.kes.emulator_io` (seeded sensor noise,
   resolution, sensor faults, DBC saturation -> ``stand/fault_sensor``).
 * **One compiled call per iteration**: the model's ticks, the measurement,
   the reported overspeed trip, the frames' values, their schedule and
-  packing are :func:`sim_hw.kes_tick.emulator_tick`; Python sends the
+  packing are :func:`stands.kes.tick.emulator_tick`; Python sends the
   datagram, pushes the Modbus registers at their poll periods and does
   what is rare (a trip's bookkeeping, the draws of a can_drop share, buffer
   refills).  The Python definition, the same frames bit for bit, is
-  :class:`sim_hw.kes_reference.KesEmulatorReference`.
+  :class:`stands.kes.reference.KesEmulatorReference`.
 * **CAN in**: ``RIG_Command`` -> drive and brake torque setpoints (clamped to
   the config's drive and brake maxima); ``RIG_Heartbeat`` -> the watchdog;
-  ``TEST_FaultInjection`` -> :class:`sim_hw.kes_faults.KesFaultSwitches`.
+  ``TEST_FaultInjection`` -> :class:`stands.kes.faults.KesFaultSwitches`.
 * **Modbus**: ``drive/enable`` (coil) and ``vacuum/pressure_setpoint``
   (clamped to ultimate..atmospheric pressure) written by the controller are
   applied; ``drive/current`` (estimate), ``drive/fault_code``,
@@ -42,7 +42,7 @@ watchdog, orphan handling, CAN and Modbus sides of the A7V stand's emulator
   reset (``TEST_FaultInjection`` FaultId 255); the drive commands are refused
   meanwhile.
 * **Faults** (config ``--faults``, ``--fault``, the test frame; see
-  :mod:`sim_hw.kes_faults`): ``vacuum_loss``, ``bearing_overheat=W``,
+  :mod:`stands.kes.faults`): ``vacuum_loss``, ``bearing_overheat=W``,
   ``vibration_rise=m/s``, ``brake_failure=share`` act on the physics (the
   model's fault inputs), the sensor and wire faults as on the A7V stand.
 
@@ -63,13 +63,14 @@ from drivers.can_codec import CanCodec
 from drivers.can_plan import PACK_OK
 from drivers.can_records import RECORD_SIZE, pack_records
 from drivers.modbus_map import RegisterMap
-from models.kes_stand_model import COLUMNS, COMMANDS, KesStandModel
-from models.kes_stand_params import KesStandConfig
-from sim_hw import kes_io, kes_tick
+from stands.kes.model import COLUMNS, COMMANDS, KesStandModel
+from stands.kes.params import KesStandConfig
+from stands.kes import emulator_io as kes_io
+from stands.kes import tick as kes_tick
 from sim_hw.emulator_core import EmulatorCore
 from sim_hw.emulator_tick import FrameColumn
 from sim_hw.faults import FaultSwitches
-from sim_hw.kes_faults import KES_SENSORS, KesFaultSwitches
+from stands.kes.faults import KES_SENSORS, KesFaultSwitches
 
 __all__ = ["KesEmulator"]
 
@@ -80,12 +81,12 @@ class KesEmulator(EmulatorCore):
     """The KES stand's I/O controller and Modbus gateway around the KES stand model.
 
     Args:
-        stand_cfg: Validated KES stand config (:func:`models.kes_stand_params.load_kes_stand_config`).
-        codec: The KES DBC codec (:func:`drivers.kes_stand_profile.kes_codec`).
-        register_map: The KES register map (:func:`drivers.kes_stand_profile.load_kes_register_map`).
+        stand_cfg: Validated KES stand config (:func:`stands.kes.params.load_kes_stand_config`).
+        codec: The KES DBC codec (:func:`stands.kes.profile.kes_codec`).
+        register_map: The KES register map (:func:`stands.kes.profile.load_kes_register_map`).
         can_channel: python-can channel (for ``rig_unix`` a name or an absolute directory).
         modbus_port: TCP port; ``None`` the map's; ``0`` a free one.
-        faults: :class:`~sim_hw.kes_faults.KesFaultSwitches`, or fault specs; default none on.
+        faults: :class:`~stands.kes.faults.KesFaultSwitches`, or fault specs; default none on.
         can_interface: python-can interface name.
         dt: Model tick [s].
         catchup_cap_s: Longest gap integrated in one catch-up [s].
@@ -106,7 +107,7 @@ class KesEmulator(EmulatorCore):
                  *, can_interface: str = "rig_unix", dt: float = 1e-3, catchup_cap_s: float = 5.0,
                  out: Callable[[str], None] | None = None, seed: int = 1) -> None:
         if faults is not None and isinstance(faults, FaultSwitches) and not isinstance(faults, KesFaultSwitches):
-            raise TypeError("the KES emulator needs KesFaultSwitches (sim_hw/kes_faults.py)")
+            raise TypeError("the KES emulator needs KesFaultSwitches (stands/kes/faults.py)")
         super().__init__(stand_cfg, codec, register_map, can_channel, modbus_port, faults,
                          can_interface=can_interface, dt=dt, catchup_cap_s=catchup_cap_s, out=out)
         self.p_atm = stand_cfg.vacuum.atmospheric_pressure_Pa
@@ -162,7 +163,7 @@ class KesEmulator(EmulatorCore):
         kes_tick.emulator_tick(0, 0, self._state, 0, -1, 0.0, *scratch)   # loaded now (on copies), not in the loop
 
     def _bind(self) -> None:
-        """The arrays of every :func:`~sim_hw.kes_tick.emulator_tick` call (again when one is replaced; the
+        """The arrays of every :func:`~stands.kes.tick.emulator_tick` call (again when one is replaced; the
         kernel fills ``self._row`` in place)."""
         m, f, k, plan = self.model, self.faults, self._k, self._tx_plan
         self._args = (m.dt, m.substeps, m.y, m.u, m.params, m.acc, self._out, self._row,

@@ -1,17 +1,17 @@
 """The KES stand's I/O controller behaviour, shared by its emulator and its stepped twin.
 
 One set of rules, so that the KES emulator behind the wire
-(:mod:`sim_hw.kes_emulator`) and the in-process stepped stand
-(:mod:`sim_hw.kes_stepped_stand`) report the same numbers for the same plant
+(:mod:`stands.kes.emulator`) and the in-process stepped stand
+(:mod:`stands.kes.stepped_stand`) report the same numbers for the same plant
 and the same random draws.  Their measurement path -- the true values of the
 model's row, then per signal Gaussian sensor noise (std from
-:func:`models.kes_stand_params.sensor_noise`, a seeded ``numpy`` generator),
+:func:`stands.kes.params.sensor_noise`, a seeded ``numpy`` generator),
 quantisation to the sensor's resolution on the DBC's grid (e.g. 0.1 degC
 steps from 0 degC, :func:`dbc_grid0`), the sensor faults of
-:class:`sim_hw.kes_faults.KesFaultSwitches` (latency, freeze, bias, forced
+:class:`stands.kes.faults.KesFaultSwitches` (latency, freeze, bias, forced
 overspeed) and saturation at the DBC range (``stand/fault_sensor``) -- runs
-compiled, in one call per tick with the model (:mod:`sim_hw.kes_tick`); its
-Python definition is :class:`sim_hw.kes_reference.KesMeasurementReference`.
+compiled, in one call per tick with the model (:mod:`stands.kes.tick`); its
+Python definition is :class:`stands.kes.reference.KesMeasurementReference`.
 The rest is here:
 
 * the own supervision (:func:`input_trips`, :data:`TRIPS`): the e-stop, the
@@ -37,9 +37,9 @@ from typing import Mapping
 import numpy as np
 
 from drivers.can_codec import CanCodec
-from models.kes_stand_model import COL
-from models.kes_stand_params import KesStandConfig
-from sim_hw.kes_faults import KesFaultSwitches
+from stands.kes.model import COL
+from stands.kes.params import KesStandConfig
+from stands.kes.faults import KesFaultSwitches
 
 __all__ = ["TRIPS", "FLAGS", "FLAG_BIT", "TRIP_BITS", "LATCHED_COMMANDS", "STAND_SAFE_STATE", "input_trips",
            "modbus_values", "clamp_command", "status_values", "flag_bits", "flag_dict", "dbc_grid0",

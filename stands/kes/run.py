@@ -6,16 +6,16 @@ runs through the same loop as the A7V stand (:func:`rig.run.run_cyclogram`),
 with its own parts:
 
 * the stand: ``--fast`` and ``rig simulate``:
-  :class:`sim_hw.kes_stepped_stand.KesSteppedStand` (the emulator's plant,
+  :class:`stands.kes.stepped_stand.KesSteppedStand` (the emulator's plant,
   sensors and own supervision on the stepped clock, seeded); ``--stand
   emulated``: ``rig emulate`` with the KES stand file as a child process and
   :class:`drivers.wire_stand.WireStand` with the KES profile, DBC
   (``config/can/kes.dbc``) and register map (``config/modbus/kes.yaml``);
   ``--stand lab``: the same driver against the real stand;
-* the supervisor: :class:`rig.kes_supervisor.KesSupervisor` (overspeed with a
+* the supervisor: :class:`stands.kes.supervisor.KesSupervisor` (overspeed with a
   predictive kinetic-energy margin, vacuum, bearing temperatures, vibration,
   containment, brake power, signal ages);
-* the safe stop: drive off, then :class:`rig.kes_safe_stop.KesSafeStopPolicy`
+* the safe stop: drive off, then :class:`stands.kes.safe_stop.KesSafeStopPolicy`
   every tick: the brake within its rated power and energy, or the rotor
   coasts in vacuum.
 
@@ -32,7 +32,7 @@ from rig.cyclogram import load_cyclogram
 from foundation.errors import ConfigError
 from rig.run import RunResult, run_cyclogram
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 KES_DBC = ROOT / "config" / "can" / "kes.dbc"
 KES_MAP = ROOT / "config" / "modbus" / "kes.yaml"
 
@@ -42,7 +42,7 @@ __all__ = ["run_kes_command", "simulate_kes", "simulate_kes_command"]
 def _prepare(args):
     """The cyclogram, stand file and config, everything checked before anything starts (exit 2)."""
     from drivers.signals import KES_STAND_SIGNALS
-    from models.kes_stand_params import load_kes_stand_config
+    from stands.kes.params import load_kes_stand_config
     from rig.envelope import check_envelope
     from rig.simulate import check_stand_matches, resolve_stand_config
 
@@ -58,10 +58,10 @@ def _prepare(args):
 
 
 def parse_kes_fault_spec(spec: str) -> tuple[str, str | None, float]:
-    """One fault spec of the KES stand (:mod:`sim_hw.kes_faults`): ``(kind, sensor or None, value)``."""
+    """One fault spec of the KES stand (:mod:`stands.kes.faults`): ``(kind, sensor or None, value)``."""
     from sim_hw.faults import parse_fault_spec
-    from sim_hw.kes_faults import KesFaultSwitches as F
-    from sim_hw.kes_stepped_stand import EXTRA_FAULTS
+    from stands.kes.faults import KesFaultSwitches as F
+    from stands.kes.stepped_stand import EXTRA_FAULTS
 
     return parse_fault_spec(spec, sensors=F.SENSORS, flags=F.FLAGS + tuple(EXTRA_FAULTS), values=F.VALUE_FAULTS,
                             examples=F.EXAMPLES)
@@ -78,7 +78,7 @@ def _fault_specs(args) -> list[str]:
 
 
 def _stepped(cfg, specs: list[str], seed: int):
-    from sim_hw.kes_stepped_stand import KesSteppedStand
+    from stands.kes.stepped_stand import KesSteppedStand
 
     stand = KesSteppedStand(cfg, seed=seed)
     for spec in specs:
@@ -87,7 +87,7 @@ def _stepped(cfg, specs: list[str], seed: int):
 
 
 def _supervisor(cfg, stand, cyc, max_age_s: float | None = None):
-    from rig.kes_supervisor import KesSupervisor
+    from stands.kes.supervisor import KesSupervisor
 
     watched = tuple(sorted({t.signal for s in cyc.steps if s.until for t in s.until.terms}))
     return KesSupervisor(cfg, tuple(s.name for s in stand.measured), watched, max_age_s=max_age_s)
@@ -95,7 +95,7 @@ def _supervisor(cfg, stand, cyc, max_age_s: float | None = None):
 
 def run_kes_command(args) -> RunResult:
     """Carry out ``rig run`` for a KES cyclogram as parsed by the CLI (see the module docstring)."""
-    from rig.kes_safe_stop import KesSafeStopPolicy
+    from stands.kes.safe_stop import KesSafeStopPolicy
     from rig.safe_stop import Latch
     from rig.simulate import provenance
 
@@ -115,7 +115,7 @@ def run_kes_command(args) -> RunResult:
             return run_cyclogram(stand, cyc, args.out, clock="stepped", safety=_supervisor(cfg, stand, cyc),
                                  metadata=md, **common)
     from realtime.wall_clock import OverrunPolicy
-    from drivers.kes_stand_profile import kes_codec, load_kes_register_map
+    from stands.kes.profile import kes_codec, load_kes_register_map
     from drivers.wire_stand import WireStand
     from rig.run_setup import compiled_tick, emulator_process
 
@@ -148,7 +148,7 @@ def run_kes_command(args) -> RunResult:
 
 def simulate_kes(args, progress=None) -> RunResult:
     """``rig simulate`` of a KES cyclogram: the stepped run of :func:`run_kes_command` (``--fast``)."""
-    from rig.kes_safe_stop import KesSafeStopPolicy
+    from stands.kes.safe_stop import KesSafeStopPolicy
     from rig.simulate import provenance
 
     cyc, stand_path, cfg = _prepare(args)

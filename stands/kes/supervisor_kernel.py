@@ -16,7 +16,7 @@ in the order of the stand's signal table) and the limit table as arrays, and
 
 The energy rate is a first-order filtered finite difference,
 ``r += (dE/dt - r) dt / (tau + dt)``.  Its time constant is longer than the
-A7V's (``tau_rate`` 0.5 s, set by :class:`rig.kes_supervisor.KesSupervisor`):
+A7V's (``tau_rate`` 0.5 s, set by :class:`stands.kes.supervisor.KesSupervisor`):
 the encoder's 0.5 rpm noise differentiated at 1 kHz is ~0.44 MW of raw
 ``J w dw/dt`` noise at 8000 rpm; filtered over 0.5 s and looked 2 s ahead it
 is ~28 kJ (1 sigma), under 1 % of the trip energy, while the rotor's own time

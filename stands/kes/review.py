@@ -14,7 +14,7 @@ so over a phase the shaft work ``W = int M w dt`` and the brake work
 together; the measured speed and torque carry sensor noise, so a short phase's
 loss is uncertain by about ``J w sigma_w``).
 
-* :func:`rerun_kes_model`: :class:`models.kes_stand_model.KesStandModel`
+* :func:`rerun_kes_model`: :class:`stands.kes.model.KesStandModel`
   driven by the log's own commands from the log's first measured speed,
   housing pressure and bearing temperatures (the model without sensor noise);
   its ``kes/speed``, ``kes/housing_pressure`` and bearing temperatures beside
@@ -42,7 +42,7 @@ __all__ = ["is_kes_log", "kes_inertia", "KesTheory", "rerun_kes_model", "kes_dev
            "kes_phase_kpis", "kes_kpis", "kes_traces", "kes_theory_overlay"]
 
 RPM = math.pi / 30.0
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 #: measured signals the model is compared on (name, model column, display scale, unit)
 COMPARED = (("kes/speed", RPM, "rpm"), ("kes/housing_pressure", 1.0, "Pa"),
             ("kes/bearing_temp_de", 1.0, "K"), ("kes/bearing_temp_nde", 1.0, "K"))
@@ -63,7 +63,7 @@ def _stand_file(log: LogData) -> Path:
 
 
 def _cfg(log: LogData):
-    from models.kes_stand_params import load_kes_stand_config
+    from stands.kes.params import load_kes_stand_config
 
     return load_kes_stand_config(_stand_file(log))
 
@@ -93,7 +93,7 @@ def _first(ch: ChannelData, name: str, default: float) -> float:
 
 def rerun_kes_model(log: LogData) -> KesTheory | None:
     """The KES model on the log's commands (see the module docstring); None without KES commands."""
-    from models.kes_stand_model import COL, COMMANDS, KesStandModel
+    from stands.kes.model import COL, COMMANDS, KesStandModel
 
     m, c = log.channels.get("/measurements"), log.channels.get("/commands")
     if m is None or c is None or not len(c) or "drive/torque_setpoint" not in c.signals:

@@ -1,17 +1,17 @@
 """One tick of the KES stand's I/O controller as one compiled call: the emulator's iteration, the stepped read.
 
-What :mod:`sim_hw.kes_io` describes, for one tick, in numba kernels:
+What :mod:`stands.kes.emulator_io` describes, for one tick, in numba kernels:
 
-* :func:`emulator_tick` (:class:`sim_hw.kes_emulator.KesEmulator`, every loop
+* :func:`emulator_tick` (:class:`stands.kes.emulator.KesEmulator`, every loop
   iteration): the model's ticks of the iteration
-  (:func:`models.kes_stand.run_ticks`), the sensor path (:func:`measure_into`),
+  (:func:`stands.kes.model_kernels.run_ticks`), the sensor path (:func:`measure_into`),
   the reported overspeed trip, the values of the STAND frames (sensors and
   ``STAND_Status``), which frames are due now with their rolling counters
   (the schedule of :meth:`sim_hw.emulator_can.CanSide._publish`: a frame's
   next due time is its last plus its cycle time, or now plus its cycle time
   after a stall) and the due frames packed as ``rig_unix`` records
   (:func:`drivers.can_records.pack_records`).
-* :func:`stepped_tick` (:class:`sim_hw.kes_stepped_stand.KesSteppedStand`,
+* :func:`stepped_tick` (:class:`stands.kes.stepped_stand.KesSteppedStand`,
   every read): the model's ticks of the read period, the largest true values
   after a fault, the ages, the sensor path rounded to the DBC's bit, the
   stand's own supervision (reported overspeed, e-stop, containment open,
@@ -19,7 +19,7 @@ What :mod:`sim_hw.kes_io` describes, for one tick, in numba kernels:
   with the can_drop probability), ``STAND_Status``, the Modbus registers.
 
 The sensor path per sensor ``i``, in the order of the Python reference
-(:class:`sim_hw.kes_reference.KesMeasurementReference`)::
+(:class:`stands.kes.reference.KesMeasurementReference`)::
 
     x = row[col] + std z                   z: the next row of the noise buffer (numpy's Generator)
     x = g0 + rint((x - g0) / res) res      (res > 0: the sensor's resolution on the DBC's grid from g0)
@@ -41,7 +41,7 @@ as the reference).
 Layouts: the sensor table ``sens`` (rows ``M_*``, a column per sensor) and
 ``sint`` (rows ``L_*``), the int state ``mst`` (``I_*``), the constants ``io``
 (``IO_*``), the destinations ``odst`` (:data:`STATUS`, then :data:`MODBUS`),
-the flags as the bits of :data:`sim_hw.kes_io.FLAG_BIT`, the emulator's frame
+the flags as the bits of :data:`stands.kes.emulator_io.FLAG_BIT`, the emulator's frame
 table ``frames`` (a row per STAND frame, columns ``FR_*``).
 """
 from __future__ import annotations
@@ -55,14 +55,14 @@ from numba import njit
 from drivers.can_codec import CanCodec
 from drivers.can_plan import PACK_OK
 from drivers.can_records import RECORD_SIZE, pack_records
-from models import kes_stand as kern
-from models.kes_stand_model import INPUTS
-from models.kes_stand_params import RPM, KesStandConfig, sensor_noise
-from sim_hw import kes_io
+from stands.kes import model_kernels as kern
+from stands.kes.model import INPUTS
+from stands.kes.params import RPM, KesStandConfig, sensor_noise
+from stands.kes import emulator_io as kes_io
 from sim_hw.emulator_core import STATE
 from sim_hw.emulator_tick import (  # noqa: F401  (the frame table's layout, re-exported)
     FR_COUNTER, FR_DUE, FR_K, FR_MODULUS, FR_PERIOD, FRAME_COLUMNS, due_frames, sensor_faults)
-from sim_hw.kes_faults import (KES_SENSORS, SW_CAN_DROP, SW_CONTAINMENT_OPEN, SW_ESTOP, SW_MODBUS_EXCEPTION,
+from stands.kes.faults import (KES_SENSORS, SW_CAN_DROP, SW_CONTAINMENT_OPEN, SW_ESTOP, SW_MODBUS_EXCEPTION,
                                SW_MODBUS_SILENCE, SW_NAMES, KesFaultSwitches)
 
 __all__ = ["emulator_tick", "stepped_tick", "TickTables", "STATUS", "MODBUS", "FRAME_COLUMNS", "LOW",
@@ -201,10 +201,10 @@ def emulator_tick(n, tick0, state, flags, now, stamp, dt, substeps, y, u, p, acc
     The arguments after ``stamp`` are the same arrays every call (the caller keeps them in a tuple).
 
     Args:
-        n, tick0: Ticks to run and the first one's index (:func:`models.kes_stand.run_ticks`).
+        n, tick0: Ticks to run and the first one's index (:func:`stands.kes.model_kernels.run_ticks`).
         state, flags: STAND_State and the flag bits before this iteration.
         now, stamp: The iteration's time [ns, perf_counter_ns] (the schedule) and the records' stamp [s].
-        dt, substeps, y, u, p, acc, out: :func:`models.kes_stand.run_ticks`'s other arguments.
+        dt, substeps, y, u, p, acc, out: :func:`stands.kes.model_kernels.run_ticks`'s other arguments.
         row: The newest model row (updated when ``n > 0``).
         sens, sint, noise, mst, v, fz, sw, hist, hpos: The sensor path (:func:`measure_into`).
         safe_idx, safe_val: The safe state's input indices and values.

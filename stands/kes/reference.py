@@ -1,4 +1,4 @@
-"""The KES stand's sensor path in Python: the definition the compiled tick (sim_hw/kes_tick.py) is held to.
+"""The KES stand's sensor path in Python: the definition the compiled tick (stands/kes/tick.py) is held to.
 
 This is the code the KES emulator and its stepped twin ran before their
 tick was compiled, kept as the reference that tests and the benchmark run
@@ -12,10 +12,10 @@ values bit for bit, ``tests/unit/sim_hw/test_kes_tick.py``;
   grid, the sensor faults of :meth:`sim_hw.faults.FaultSwitches.filter`
   (latency, freeze, bias, forced overspeed), saturation at the DBC range,
   and with ``wire_quantise`` rounding to the DBC's bit;
-* :class:`KesSteppedStandReference` -- :class:`sim_hw.kes_stepped_stand.KesSteppedStand`
+* :class:`KesSteppedStandReference` -- :class:`stands.kes.stepped_stand.KesSteppedStand`
   with its read done by the model's ``advance`` and the measurement above,
   the supervision, the drops and the slow signals in Python;
-* :class:`KesEmulatorReference` -- :class:`sim_hw.kes_emulator.KesEmulator`
+* :class:`KesEmulatorReference` -- :class:`stands.kes.emulator.KesEmulator`
   with an iteration of the model's ``advance``, the measurement above and
   the generic publishing of :meth:`sim_hw.emulator_can.CanSide._publish`
   (the frame schedule in dicts, a draw per due frame for can_drop).
@@ -32,15 +32,15 @@ from typing import Mapping
 import numpy as np
 
 from drivers.can_codec import CanCodec
-from models.kes_stand_model import COL
-from models.kes_stand_params import RPM, KesStandConfig, sensor_noise
-from sim_hw import kes_io
+from stands.kes.model import COL
+from stands.kes.params import RPM, KesStandConfig, sensor_noise
+from stands.kes import emulator_io as kes_io
 from sim_hw.emulator_can import CanSide
 from sim_hw.emulator_core import STATE, EmulatorCore
 from sim_hw.emulator_offline import RecordingBus, start_offline  # noqa: F401  (re-exported: tests use them here)
-from sim_hw.kes_emulator import KesEmulator
-from sim_hw.kes_faults import KES_SENSORS, KesFaultSwitches
-from sim_hw.kes_stepped_stand import TRUE, KesSteppedStand
+from stands.kes.emulator import KesEmulator
+from stands.kes.faults import KES_SENSORS, KesFaultSwitches
+from stands.kes.stepped_stand import TRUE, KesSteppedStand
 
 __all__ = ["KesMeasurementReference", "KesSteppedStandReference", "KesEmulatorReference", "RecordingBus",
            "start_offline"]
@@ -79,7 +79,7 @@ class KesMeasurementReference:
         """The reported values of one sample.
 
         Args:
-            row: The model's log row (``models.kes_stand_model.COLUMNS``).
+            row: The model's log row (``stands.kes.model.COLUMNS``).
             t: Its time [s] (monotonic; the sensor latency fault's clock).
 
         Returns:
@@ -107,7 +107,7 @@ class KesMeasurementReference:
 
 
 class KesSteppedStandReference(KesSteppedStand):
-    """:class:`~sim_hw.kes_stepped_stand.KesSteppedStand` with the Python read (the module docstring)."""
+    """:class:`~stands.kes.stepped_stand.KesSteppedStand` with the Python read (the module docstring)."""
 
     def __init__(self, cfg: KesStandConfig, dt: float = 1e-3, seed: int = 1, codec: CanCodec | None = None):
         super().__init__(cfg, dt, seed, codec)
@@ -170,7 +170,7 @@ class KesSteppedStandReference(KesSteppedStand):
 
 
 class KesEmulatorReference(KesEmulator):
-    """:class:`~sim_hw.kes_emulator.KesEmulator` with the Python iteration (the module docstring)."""
+    """:class:`~stands.kes.emulator.KesEmulator` with the Python iteration (the module docstring)."""
 
     def __init__(self, *args, seed: int = 1, **kwargs) -> None:
         super().__init__(*args, seed=seed, **kwargs)
