@@ -1,6 +1,7 @@
 """The contract of :class:`drivers.stand.Stand`, over the wire and in process.
 
-One suite of behaviour, in the spirit of python-can's back2back tests:
+One suite of behaviour, in the spirit of python-can's back2back tests (the part of it that holds for
+any stand also runs over every registered stand, at the end):
 
 * ``emulator``: :class:`drivers.wire_stand.WireStand` against ``rig emulate``
   (a child process on its own rig_unix channel directory and a free Modbus
@@ -612,3 +613,127 @@ def test_the_ticks_and_the_safe_state_frame_continue_one_rolling_counter(emulato
     assert c["can_rx"] > 100                                # the ticks' frames arrived
     assert c.get("can_rx_counter_repeated", 0) == 0         # (a counter that never counted is absent)
     assert c.get("can_rx_counter_skipped", 0) <= dropped
+
+
+# ---------------------------------------------------------------- every registered stand
+# The parts of the contract that hold for any stand, run over every stand in the registry
+# (foundation/stand_registry.py) against its own emulator: its stand file, DBC, register map and wire
+# profile.  The commands used are the profile's: its first Modbus command is the stand's on/off enable
+# (em/enable, drive/enable), off in the safe state.
+def _registered():
+    from foundation.stand_registry import stand_kinds
+
+    return sorted(stand_kinds())
+
+
+@pytest.fixture(params=_registered())
+def registered(request):
+    """A factory for the registered stand ``request.param``: ``make(*faults, configure=True, **kw)`` starts
+    its emulator and returns ``(kind, stand, channel)``."""
+    from foundation.stand_registry import stand_kind
+
+    kind = stand_kind(request.param)
+    cfg = kind.part("load_config")(kind.path("config"))
+    codec = kind.part("codec")(kind.path("dbc"))
+    rmap = kind.part("register_map")(kind.path("register_map"))
+    started: list[tuple[EmulatorProcess, str, WireStand]] = []
+
+    def make(*faults: str, configure: bool = True, **kwargs):
+        d = tempfile.mkdtemp(prefix="rigsk", dir="/tmp")
+        channel = os.path.join(d, "can")
+        emu = EmulatorProcess(kind.path("config"), channel, faults=tuple(faults))
+        ready = emu.wait_ready(READY_TIMEOUT_S)
+        stand = WireStand(cfg, codec, rmap, can_channel=channel, modbus_port=ready["modbus_port"], **kwargs)
+        started.append((emu, d, stand))
+        if configure:
+            stand.configure()
+        return kind, stand, channel
+
+    yield make
+    for emu, d, stand in started:
+        stand.shutdown()
+        emu.stop()
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def test_every_registered_stand_keeps_the_lifecycle(registered):
+    kind, stand, _channel = registered()
+    profile = kind.part("profile")
+    assert stand.profile is profile
+    enable, measured = profile.modbus_commands[0], stand.can_measured[0]
+    drv = Driver(stand, realtime=True)
+    try:
+        assert stand.state is Lifecycle.INACTIVE
+        drv.until(lambda v, a: math.isfinite(v[measured]), 10.0, f"{measured} read")
+        with pytest.raises(DriverError, match="inactive"):
+            stand.write(drv.now(), 1e-3, {enable: 1.0})
+        with pytest.raises(DriverError):
+            stand.configure()                       # already configured
+        stand.claim(enable, "cyclogram")
+        with pytest.raises(DriverError, match="already owned"):
+            stand.claim(enable, "supervisor")
+        stand.activate()
+        assert stand.state is Lifecycle.ACTIVE
+        with pytest.raises(DriverError, match="not commands"):
+            stand.write(drv.now(), 1e-3, {measured: 3.0})
+        stand.deactivate()
+        assert stand.state is Lifecycle.INACTIVE
+    finally:
+        drv.close()
+    stand.shutdown()
+    assert stand.state is Lifecycle.UNCONFIGURED
+    stand.shutdown()                                # idempotent
+    with pytest.raises(DriverError):
+        stand.read(0.0, 1e-3)
+
+
+def test_every_registered_stand_sends_every_measurement_fresh(registered):
+    kind, stand, _channel = registered()
+    codec = kind.part("codec")(kind.path("dbc"))
+    rmap = kind.part("register_map")(kind.path("register_map"))
+    can_names = {s for f in codec.frames_from("STAND") if codec.cycle_time_s(f) for s in codec.frame_signals(f)}
+    mb_names = {n for n, s in rmap.signals.items() if not s.writable}
+    assert set(stand.can_measured) == can_names and set(stand.modbus_measured) == mb_names
+    drv = Driver(stand, realtime=True)
+    try:
+        drv.until(lambda v, a: all(math.isfinite(v[n]) and a[n] < 0.5 for n in can_names | mb_names), 10.0,
+                  "every measurement finite and younger than 0.5 s")
+        # from here on (the emulator's start-up, which may compile, is behind us): nothing lost or repeated
+        st0 = stand.stats()
+        wait_for(lambda: stand.stats()["can_frames_received"] > st0["can_frames_received"] + 100, 10.0,
+                 "100 more STAND frames received")
+        st = stand.stats()
+        for key in ("can_decode_errors", "can_counter_repeated", "modbus_timeouts"):
+            assert st[key] == st0[key], key
+        assert st["modbus_round_trips"] > 0
+    finally:
+        drv.close()
+
+
+def test_every_registered_stand_goes_safe_when_the_heartbeat_stops(registered):
+    kind, stand, _channel = registered()
+    profile = kind.part("profile")
+    enable = profile.modbus_commands[0]
+    assert profile.safe_commands[enable] == 0.0
+    drv = Driver(stand, realtime=True)
+    try:
+        stand.activate()
+        drv.set({enable: 1.0})
+        drv.until(lambda v, a: v["stand/state"] == 2, 15.0, "STAND Active")
+        wait_for(lambda: stand.readback(enable)[0] == 1.0, 5.0, f"{enable} read back as 1")
+        drv.writing = False                          # the controller stops: no command, no heartbeat
+        drv.until(lambda v, a: v["stand/state"] == SAFE_STOP and v["stand/fault_heartbeat_lost"] == 1, 5.0,
+                  "SafeStop with the heartbeat-lost flag")
+        wait_for(lambda: stand.readback(enable)[0] == 0.0, 5.0, f"{enable} read back as 0")
+    finally:
+        drv.close()
+
+
+def test_every_registered_stand_refuses_to_configure_without_frames(registered):
+    _kind, stand, channel = registered("can_drop=1.0", configure=False, configure_timeout_s=1.0)
+    before = {t.name for t in threading.enumerate()}
+    with pytest.raises(DriverError, match="no STAND frame"):
+        stand.configure()
+    assert stand.state is Lifecycle.UNCONFIGURED
+    assert {t.name for t in threading.enumerate() if t.is_alive()} - before == set()
+    assert len([f for f in os.listdir(channel) if f.endswith(".sock")]) == 1   # only the emulator's socket
