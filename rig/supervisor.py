@@ -23,7 +23,7 @@ scaled by the stand file's ``limits``: ``pressure_max_bar``,
 ``kes1_energy_max_kJ``, ``pressure_rate_max_bar_s``,
 ``displacement_rate_max_per_s``, ``em_power_max_kW``, ``em_current_max_A``,
 ``signal_age_max_s``; :func:`limit_table` lists it with values in
-engineering units (the README's table is generated from it).
+engineering units (the table in docs/safety.md is generated from it).
 """
 from __future__ import annotations
 

@@ -11,7 +11,7 @@ STAND = StandKind(
     cyclograms=("config/cyclograms/kes_spin_down.yaml", "config/cyclograms/kes_torque_steps.yaml"),
     parts={
         "load_config": "stands.kes.params:load_kes_stand_config",
-        "signals": "drivers.signals:KES_STAND_SIGNALS",
+        "signals": "stands.kes.signals:KES_STAND_SIGNALS",
         "profile": "stands.kes.profile:KES_PROFILE",
         "codec": "stands.kes.profile:kes_codec",
         "register_map": "stands.kes.profile:load_kes_register_map",

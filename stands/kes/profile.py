@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from drivers.signals import KES_STAND_SIGNALS
+from stands.kes.signals import KES_STAND_SIGNALS
 from drivers.stand_profile import StandProfile
 
 __all__ = ["KES_SAFE_COMMANDS", "KES_CAN_SIGNALS", "KES_CAN_COMMANDS", "KES_MODBUS_COMMANDS",

@@ -41,7 +41,7 @@ __all__ = ["run_kes_command", "simulate_kes", "simulate_kes_command"]
 
 def _prepare(args):
     """The cyclogram, stand file and config, everything checked before anything starts (exit 2)."""
-    from drivers.signals import KES_STAND_SIGNALS
+    from stands.kes.signals import KES_STAND_SIGNALS
     from stands.kes.params import load_kes_stand_config
     from rig.envelope import check_envelope
     from rig.simulate import check_stand_matches, resolve_stand_config

@@ -42,7 +42,8 @@ import numpy as np
 
 from drivers.can_codec import CanCodec
 from stands.kes.profile import KES_SAFE_COMMANDS, kes_codec
-from drivers.signals import KES_STAND_SIGNALS, SignalTable
+from drivers.signals import SignalTable
+from stands.kes.signals import KES_STAND_SIGNALS
 from drivers.stand import Measurements, Stand
 from stands.kes.model import COL, COLUMNS, KesStandModel
 from stands.kes.params import KesStandConfig

@@ -15,7 +15,7 @@ import pytest
 from drivers.can_codec import CanCodec
 from stands.kes.profile import (KES_CAN_COMMANDS, KES_CAN_SIGNALS, KES_DBC, KES_MODBUS_COMMANDS,
                                        KES_MODBUS_SIGNALS, KES_SAFE_COMMANDS, kes_codec, load_kes_register_map)
-from drivers.signals import KES_STAND_SIGNALS
+from stands.kes.signals import KES_STAND_SIGNALS
 from drivers.stand_profile import profile_for
 from stands.a7v_zm44_kes.profile import A7V_PROFILE
 from stands.kes.profile import KES_PROFILE

@@ -483,4 +483,4 @@ def test_the_readme_table_is_the_kes_limit_table(cfg):
     readme = (Path(__file__).resolve().parents[3] / "docs" / "safety.md").read_text()
     for r in limit_table(cfg):
         line = "| " + " | ".join(v.replace("|", "/") for v in r.values()) + " |"
-        assert line in readme, f"README's KES limit table is out of date: {line}"
+        assert line in readme, f"docs/safety.md's KES limit table is out of date: {line}"

@@ -206,4 +206,4 @@ def test_the_readme_table_is_the_limit_table():
     rows = limit_table(load_stand(STAND))
     for r in rows:
         line = "| " + " | ".join(v.replace("|", "/") for v in r.values()) + " |"
-        assert line in readme, f"README's limit table is out of date: {line}"
+        assert line in readme, f"docs/safety.md's limit table is out of date: {line}"
